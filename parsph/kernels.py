@@ -1,0 +1,59 @@
+"""Cubic-spline SPH kernel (Monaghan & Gingold 1983; Monaghan 1985).
+
+Support radius 2 l.  With q = r / l,
+
+.. math::
+
+    W(r, l) = \\frac{\\sigma_d}{l^d}
+    \\begin{cases}
+      1 - \\tfrac32 q^2 + \\tfrac34 q^3 & 0 \\le q < 1 \\\\
+      \\tfrac14 (2 - q)^3             & 1 \\le q < 2 \\\\
+      0                               & q \\ge 2
+    \\end{cases}
+
+with :math:`\\sigma_1 = 2/3` and :math:`\\sigma_2 = 10 / (7\\pi)`.  These are the
+kernels of the seed paper (its eq. 14).  All functions are Numba kernels that
+also run as plain Python with ``NUMBA_DISABLE_JIT=1``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+SUPPORT = 2.0  # kernel support in units of the smoothing length
+
+
+@nb.njit(cache=True)
+def sigma(dim: int) -> float:
+    """Normalisation constant of the cubic spline in ``dim`` dimensions."""
+    if dim == 1:
+        return 2.0 / 3.0
+    return 10.0 / (7.0 * math.pi)
+
+
+@nb.njit(cache=True)
+def w(r: float, l: float, dim: int) -> float:
+    """Kernel value W(r, l)."""
+    q = r / l
+    s = sigma(dim) / l**dim
+    if q < 1.0:
+        return s * (1.0 - 1.5 * q * q + 0.75 * q * q * q)
+    if q < 2.0:
+        t = 2.0 - q
+        return s * 0.25 * t * t * t
+    return 0.0
+
+
+@nb.njit(cache=True)
+def dwdr(r: float, l: float, dim: int) -> float:
+    """Radial derivative dW/dr (non-positive)."""
+    q = r / l
+    s = sigma(dim) / l ** (dim + 1)
+    if q < 1.0:
+        return s * (-3.0 * q + 2.25 * q * q)
+    if q < 2.0:
+        t = 2.0 - q
+        return -s * 0.75 * t * t
+    return 0.0

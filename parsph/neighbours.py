@@ -1,0 +1,135 @@
+"""Cell-linked-list neighbour search with a canonical neighbour order.
+
+Particles are binned in square cells of side ``cell_size`` (one kernel
+support) anchored at a fixed global ``origin`` (the scene's lower corner), so
+the binning is the same on every rank.  Inside a cell, particles are ordered
+by global id.  A target particle visits the 3^d cells around it in a fixed
+order of offsets, so each particle sums over its neighbours in an order that
+depends only on geometry and global ids: not on array layout, rank count or
+thread count (DESIGN.md section 3).
+
+The result is a compressed neighbour list (CSR): neighbours of target ``i`` are
+``nbr[start[i]:start[i + 1]]`` in canonical order.  A pair is kept when
+``r < SUPPORT * (l_i + l_j) / 2`` (symmetric smoothing length).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from parsph.kernels import SUPPORT
+
+
+@dataclass
+class CellList:
+    """Particles binned in cells: ``order`` lists particle indices cell by cell."""
+
+    origin: np.ndarray  # (dim,)
+    cell_size: float
+    cmin: np.ndarray  # (dim,) int64, lowest local cell coordinate
+    shape: np.ndarray  # (dim,) int64, local grid shape
+    order: np.ndarray  # (n,) int64, particle indices sorted by (cell, gid)
+    start: np.ndarray  # (ncells + 1,) int64, first position of each cell in order
+
+
+def build_cells(x: np.ndarray, gid: np.ndarray, origin: np.ndarray, cell_size: float) -> CellList:
+    """Bin particles ``x`` (n, dim) in cells of side ``cell_size`` anchored at ``origin``."""
+    dim = x.shape[1]
+    c = np.floor((x - origin) / cell_size).astype(np.int64)
+    if len(x) == 0:
+        cmin = np.zeros(dim, np.int64)
+        shape = np.ones(dim, np.int64)
+    else:
+        cmin = c.min(axis=0)
+        shape = c.max(axis=0) - cmin + 1
+    lin = _linear(c - cmin, shape)
+    order = np.lexsort((gid, lin)).astype(np.int64)
+    ncells = int(np.prod(shape))
+    start = np.searchsorted(lin[order], np.arange(ncells + 1)).astype(np.int64)
+    return CellList(np.asarray(origin, float), float(cell_size), cmin, shape, order, start)
+
+
+def _linear(c: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    if c.shape[1] == 1:
+        return c[:, 0].copy()
+    return c[:, 0] * shape[1] + c[:, 1]
+
+
+def neighbour_list(
+    x_t: np.ndarray, l_t: np.ndarray, x_s: np.ndarray, l_s: np.ndarray, cells: CellList,
+    exclude_self: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbours of targets ``x_t`` among sources ``x_s`` (binned in ``cells``).
+
+    With ``exclude_self`` the targets are the first ``len(x_t)`` sources and a
+    target is not its own neighbour.  Returns ``(start, nbr)`` in CSR form.
+    """
+    n = len(x_t)
+    count = np.zeros(n + 1, np.int64)
+    _count(x_t, l_t, x_s, l_s, cells.origin, cells.cell_size, cells.cmin, cells.shape,
+           cells.order, cells.start, exclude_self, count)
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(count[:n], out=start[1:])
+    nbr = np.empty(start[n], np.int64)
+    _fill(x_t, l_t, x_s, l_s, cells.origin, cells.cell_size, cells.cmin, cells.shape,
+          cells.order, cells.start, exclude_self, start, nbr)
+    return start, nbr
+
+
+@nb.njit(cache=True)
+def _visit(i, xi, li, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, out, pos):
+    """Visit the neighbours of one target in canonical order.
+
+    Counts them (``out`` empty) or writes them to ``out[pos:]``.  Returns the count.
+    """
+    dim = x_s.shape[1]
+    k = 0
+    cx = int(np.floor((xi[0] - origin[0]) / cs)) - cmin[0]
+    cy = 0
+    ny = 1
+    oy_lo, oy_hi = 0, 0
+    if dim == 2:
+        cy = int(np.floor((xi[1] - origin[1]) / cs)) - cmin[1]
+        ny = shape[1]
+        oy_lo, oy_hi = -1, 1
+    for ox in range(-1, 2):
+        gx = cx + ox
+        if gx < 0 or gx >= shape[0]:
+            continue
+        for oy in range(oy_lo, oy_hi + 1):
+            gy = cy + oy
+            if gy < 0 or gy >= ny:
+                continue
+            cell = gx * ny + gy
+            for m in range(cstart[cell], cstart[cell + 1]):
+                j = order[m]
+                if exclude_self and j == i:
+                    continue
+                r2 = 0.0
+                for d in range(dim):
+                    dx = xi[d] - x_s[j, d]
+                    r2 += dx * dx
+                rc = SUPPORT * 0.5 * (li + l_s[j])
+                if r2 < rc * rc:
+                    if out.shape[0] > 0:
+                        out[pos + k] = j
+                    k += 1
+    return k
+
+
+@nb.njit(cache=True, parallel=True)
+def _count(x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, count):
+    empty = np.empty(0, np.int64)
+    for i in nb.prange(x_t.shape[0]):
+        count[i] = _visit(i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order,
+                          cstart, exclude_self, empty, 0)
+
+
+@nb.njit(cache=True, parallel=True)
+def _fill(x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, start, nbr):
+    for i in nb.prange(x_t.shape[0]):
+        _visit(i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order, cstart,
+               exclude_self, nbr, start[i])

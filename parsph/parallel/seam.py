@@ -1,0 +1,139 @@
+"""Seam implementations: serial, and MPI through mpi4py (imported lazily)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+class Seam:
+    """Interface the solver uses for everything that crosses ranks."""
+
+    rank: int = 0
+    size: int = 1
+
+    def min(self, value: float) -> float:
+        """Global minimum of a scalar."""
+        raise NotImplementedError
+
+    def max(self, value: float) -> float:
+        """Global maximum of a scalar."""
+        raise NotImplementedError
+
+    def sum(self, value: float) -> float:
+        """Global sum of a scalar, in rank order (deterministic)."""
+        raise NotImplementedError
+
+    def gather(self, array: np.ndarray) -> np.ndarray | None:
+        """Concatenate ``array`` from all ranks on rank 0 (rank order); None elsewhere."""
+        raise NotImplementedError
+
+    def bcast(self, obj):
+        """Broadcast a small Python object from rank 0."""
+        raise NotImplementedError
+
+    def abort(self, message: str, code: int = 1) -> None:
+        """End the whole job from any rank with ``message``."""
+        raise SystemExit(f"parsph: {message}")
+
+    @property
+    def is_root(self) -> bool:
+        return self.rank == 0
+
+
+class SerialSeam(Seam):
+    """One process: reductions are identities, there are no remote ghosts."""
+
+    def min(self, value: float) -> float:
+        return float(value)
+
+    def max(self, value: float) -> float:
+        return float(value)
+
+    def sum(self, value: float) -> float:
+        return float(value)
+
+    def gather(self, array: np.ndarray) -> np.ndarray:
+        return np.asarray(array)
+
+    def bcast(self, obj):
+        return obj
+
+
+class MpiSeam(Seam):
+    """MPI implementation (mpi4py).  Reductions are done in rank order on rank 0
+    and broadcast, so sums do not depend on the MPI library's reduction tree."""
+
+    def __init__(self, comm=None):
+        from mpi4py import MPI
+
+        self.MPI = MPI
+        self.comm = comm if comm is not None else MPI.COMM_WORLD
+        self.rank = self.comm.Get_rank()
+        self.size = self.comm.Get_size()
+
+    def _ordered(self, value: float, op) -> float:
+        values = np.empty(self.size)
+        self.comm.Allgather(np.array([float(value)]), values)
+        return float(op(values))
+
+    def min(self, value: float) -> float:
+        return self._ordered(value, np.min)
+
+    def max(self, value: float) -> float:
+        return self._ordered(value, np.max)
+
+    def sum(self, value: float) -> float:
+        # left-to-right sum in rank order: the same on every rank, every run
+        def ordered_sum(vals):
+            s = 0.0
+            for x in vals:
+                s += x
+            return s
+
+        return self._ordered(value, ordered_sum)
+
+    def gather(self, array: np.ndarray) -> np.ndarray | None:
+        array = np.ascontiguousarray(array)
+        counts = self.comm.gather(array.shape[0], root=0)
+        if self.rank == 0:
+            tail = array.shape[1:]
+            out = np.empty((sum(counts),) + tail, array.dtype)
+            per = int(np.prod(tail)) if tail else 1
+            self.comm.Gatherv(array, (out, [c * per for c in counts]), root=0)
+            return out
+        self.comm.Gatherv(array, None, root=0)
+        return None
+
+    def bcast(self, obj):
+        return self.comm.bcast(obj, root=0)
+
+    def abort(self, message: str, code: int = 1) -> None:
+        import sys
+
+        sys.stderr.write(f"parsph (rank {self.rank}): {message}\n")
+        sys.stderr.flush()
+        self.comm.Abort(code)
+
+
+_MPI_ENV = ("PMI_RANK", "PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "SLURM_PROCID",
+            "MPI_LOCALNRANKS", "HYDI_CONTROL_FD")
+
+
+def launched_by_mpi() -> bool:
+    """True when an MPI launcher started this process (no MPI import needed)."""
+    return any(k in os.environ for k in _MPI_ENV)
+
+
+def make_seam(force_serial: bool = False) -> Seam:
+    """The MPI seam when started by an MPI launcher with mpi4py available, else serial."""
+    if force_serial or not launched_by_mpi():
+        return SerialSeam()
+    try:
+        seam = MpiSeam()
+    except ImportError:
+        return SerialSeam()
+    if seam.size == 1:
+        return SerialSeam()
+    return seam

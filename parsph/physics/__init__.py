@@ -1,0 +1,1 @@
+"""Physics families, one module each: water (this release); soil and coupling later."""

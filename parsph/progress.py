@@ -1,0 +1,49 @@
+"""Progress reporting on rank 0: a one-line bar on a terminal, log lines in batch logs."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    """Shows simulated time, dt, particles and ETA.
+
+    On a terminal the line is redrawn at most 5 times a second; otherwise a
+    log line is printed every ``log_every`` wall seconds (batch logs).
+    """
+
+    def __init__(self, t_end: float, enabled: bool = True, stream=None, log_every: float = 30.0):
+        self.t_end = t_end
+        self.stream = stream or sys.stdout
+        self.enabled = enabled
+        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.log_every = log_every
+        self.start = time.perf_counter()
+        self.last = -1e9
+
+    def update(self, t: float, dt: float, particles: int, steps: int, force: bool = False):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if not force and now - self.last < (0.2 if self.tty else self.log_every):
+            return
+        self.last = now
+        frac = min(t / self.t_end, 1.0) if self.t_end > 0 else 1.0
+        wall = now - self.start
+        eta = wall * (1 - frac) / frac if frac > 0 else float("nan")
+        if self.tty:
+            bar = "#" * int(30 * frac)
+            self.stream.write(
+                f"\r[{bar:<30}] t={t:9.4g}/{self.t_end:.4g} s  dt={dt:.3g} s  "
+                f"n={particles}  step {steps}  ETA {eta:6.1f} s ")
+        else:
+            self.stream.write(
+                f"parsph: t={t:.6g}/{self.t_end:.6g} s ({100 * frac:5.1f} %) dt={dt:.4g} s "
+                f"particles={particles} steps={steps} wall={wall:.1f} s eta={eta:.1f} s\n")
+        self.stream.flush()
+
+    def close(self):
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()

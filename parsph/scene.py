@@ -1,0 +1,126 @@
+"""Scene description: what a run needs and nothing more.
+
+A scene is a validated, immutable description of one simulation: terrain,
+layers with their initial regions, walls, gauges, end time, numerics and
+outputs.  It is built either from a TOML file (:func:`load_scene`) or by a
+built-in scene module's ``setup(**kw)`` (see :mod:`parsph.scenes`).
+
+The solver assembles only what the scene names: a water-only scene has no
+soil layer, a closed basin has no open boundary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+class SceneError(ValueError):
+    """Invalid scene input.  ``field`` names the offending key (dotted path)."""
+
+    def __init__(self, field: str, problem: str):
+        self.field = field
+        self.problem = problem
+        super().__init__(f"scene field '{field}': {problem}")
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """Terrain elevation Z(x).
+
+    Exactly one of ``expr`` (a safe expression in x, y) and ``dem`` (path to
+    an ESRI ASCII grid) is given.  ``extent`` is ((x0, x1),) in 1D or
+    ((x0, x1), (y0, y1)) in 2D: the computational domain.
+    """
+
+    extent: tuple[tuple[float, float], ...]
+    expr: str | None = None
+    dem: str | None = None
+
+
+@dataclass(frozen=True)
+class Region:
+    """An initial region of a layer.
+
+    kind: "box" (lo, hi), "polygon" (vertices), "circle" (center, radius),
+    "all" (the whole extent), "raster" (depth raster file, ESRI ASCII).
+    The depth inside is given by exactly one of ``depth`` (constant or an
+    expression in x, y), ``level`` (fill to a free-surface level over the
+    terrain: depth = max(level - Z, 0)) or the raster.
+    ``velocity`` holds one constant or expression per dimension.
+    """
+
+    kind: str
+    lo: tuple[float, ...] | None = None
+    hi: tuple[float, ...] | None = None
+    vertices: tuple[tuple[float, float], ...] | None = None
+    center: tuple[float, ...] | None = None
+    radius: float | None = None
+    raster: str | None = None
+    depth: float | str | None = None
+    level: float | None = None
+    velocity: tuple[float | str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class WaterLayer:
+    """The water layer: particle spacing, initial regions, bed friction."""
+
+    spacing: float
+    regions: tuple[Region, ...]
+    density: float = 1000.0
+    manning: float = 0.0
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A reflective wall: a polyline in 2D, a point (x,) in 1D."""
+
+    points: tuple[tuple[float, ...], ...]
+
+
+@dataclass(frozen=True)
+class Gauge:
+    """A point where the free surface and velocity are recorded over time."""
+
+    name: str
+    position: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """Numerical parameters (defaults documented in the README)."""
+
+    cfl: float = 0.25
+    l_factor: float = 1.3
+    alpha: float = 1.0
+    depth_floor: float = 1e-6
+    dt_max: float = 1.0
+
+
+@dataclass(frozen=True)
+class Output:
+    """What a run writes besides summary.json; ``every`` in simulated seconds."""
+
+    every: float = 0.0
+    hdf5: bool = True
+    vtk: bool = False
+    plots: bool = True
+    gauges: bool = True
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete, validated scene."""
+
+    name: str
+    dim: int
+    t_end: float
+    terrain: Terrain
+    water: WaterLayer | None = None
+    walls: tuple[Wall, ...] = ()
+    gauges: tuple[Gauge, ...] = ()
+    numerics: Numerics = field(default_factory=Numerics)
+    output: Output = field(default_factory=Output)
+    params: dict[str, Any] = field(default_factory=dict)
+    source: str = ""

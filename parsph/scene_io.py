@@ -1,0 +1,815 @@
+"""Read, validate and write scene files (TOML).
+
+A scene file describes one run.  Every table and key is checked; any
+problem raises :class:`parsph.scene.SceneError` naming the dotted field
+path (e.g. ``water.regions[1].depth``) and, for unknown keys, the closest
+known key.
+
+File layout
+-----------
+::
+
+    [scene]
+    name = "my-lake"        # required
+    dim = 1                 # required, 1 or 2
+    t_end = 20.0            # required, > 0
+
+    [terrain]               # required
+    extent = [[0.0, 25.0]]  # 1D; 2D: [[x0, x1], [y0, y1]] (optional with a DEM:
+                            # defaults to the DEM's cell-centre extent)
+    expr = "max(0, 0.2 - 0.05*(x-10)**2)"   # or: dem = "valley.asc" (2D only)
+
+    [water]                 # optional (no water layer when absent)
+    spacing = 0.05          # required, > 0
+    manning = 0.0           # optional, >= 0
+    density = 1000.0        # optional, > 0
+
+    [[water.regions]]       # at least one
+    kind = "all"            # box | polygon | circle | all | raster
+    level = 0.5             # exactly one of: level = <number>,
+                            #   depth = <number >= 0 or expression>, raster = "h0.asc"
+    velocity = [0.0]        # optional, one number or expression per dimension
+
+    # kind-specific keys:
+    #   box:     lo = [...], hi = [...]          (dim numbers each, lo < hi)
+    #   circle:  center = [...], radius = r      (an interval center +- r in 1D)
+    #   polygon: vertices = [[x, y], ...]        (2D, >= 3 vertices)
+    #   raster:  raster = "depth.asc"            (2D, depth per cell, ESRI ASCII)
+    # Regions must lie inside the terrain extent.
+
+    [[walls]]               # optional, repeated
+    points = [[0.0]]        # 1D: one point; 2D: polyline [[x, y], ...], >= 2 points
+
+    [[gauges]]              # optional, repeated
+    name = "G1"             # optional, default "G<n>"; unique
+    position = [12.0]       # dim numbers, inside the extent
+
+    [numerics]              # optional: cfl (0 < cfl <= 1), l_factor, alpha,
+    cfl = 0.25              #   depth_floor, dt_max (see parsph.scene.Numerics)
+
+    [output]                # optional: every (>= 0, simulated seconds), hdf5,
+    every = 1.0             #   vtk, plots, gauges (booleans)
+    vtk = true
+
+    [params]                # optional free-form parameters: numbers, strings,
+    emerged = false         #   booleans or flat arrays of them
+
+Numbers: integers are accepted where floats are expected, booleans are not.
+Expressions are strings in the safe language of :mod:`parsph.expr`, in ``x``
+(1D) or ``x, y`` (2D).  Relative file paths (DEM, depth rasters) are relative
+to the scene file's directory; when a base directory is known they are
+stored joined to it.
+
+Command-line overrides (``--set KEY=VALUE``) use dotted keys, e.g.
+``scene.t_end=5``, ``water.spacing=0.02``, ``params.emerged=true`` or
+``water.regions[0].level=0.3``.  Values are parsed as TOML values; a bare word
+that is not valid TOML is taken as a string.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import itertools
+import json
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .expr import ExprError, compile_expr
+from .scene import Gauge, Numerics, Output, Region, Scene, SceneError, Terrain, Wall, WaterLayer
+from .terrain import TerrainError, make_terrain, read_esri_ascii
+
+__all__ = [
+    "apply_overrides",
+    "load_scene",
+    "parse_overrides",
+    "parse_set_args",
+    "scene_from_dict",
+    "scene_to_toml",
+]
+
+_TOP_KEYS = ("scene", "terrain", "water", "walls", "gauges", "numerics", "output", "params")
+_SCENE_KEYS = ("name", "dim", "t_end")
+_TERRAIN_KEYS = ("extent", "expr", "dem")
+_WATER_KEYS = ("spacing", "manning", "density", "regions")
+_REGION_KINDS = ("box", "polygon", "circle", "all", "raster")
+_KIND_KEYS = {
+    "box": ("lo", "hi"),
+    "circle": ("center", "radius"),
+    "polygon": ("vertices",),
+    "all": (),
+    "raster": ("raster",),
+}
+_REGION_KEYS = ("kind", "lo", "hi", "vertices", "center", "radius", "raster", "depth", "level",
+                "velocity")  # fmt: skip
+
+
+# ---------------------------------------------------------------------------
+# Small typed readers
+# ---------------------------------------------------------------------------
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _table(value: Any, path: str) -> dict:
+    if not isinstance(value, Mapping):
+        raise SceneError(path, f"expected a table, got {_tname(value)}")
+    return dict(value)
+
+
+def _tname(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, (int, float)):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, (list, tuple)):
+        return "an array"
+    if isinstance(value, Mapping):
+        return "a table"
+    return type(value).__name__
+
+
+def _check_keys(table: Mapping, known: tuple[str, ...], path: str) -> None:
+    """Raise on the first key of ``table`` not in ``known``, suggesting the closest."""
+    for key in table:
+        if key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.5)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise SceneError(
+                _join(path, str(key)),
+                f"unknown key '{key}'{hint} (known keys: {', '.join(known)})",
+            )
+
+
+def _required(table: Mapping, key: str, path: str) -> Any:
+    if key not in table:
+        raise SceneError(_join(path, key), "required key is missing")
+    return table[key]
+
+
+def _float(value: Any, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(path, f"expected a number, got {_tname(value)}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise SceneError(path, f"expected a finite number, got {v}")
+    return v
+
+
+def _positive(value: Any, path: str) -> float:
+    v = _float(value, path)
+    if v <= 0:
+        raise SceneError(path, f"must be > 0, got {v:g}")
+    return v
+
+
+def _nonneg(value: Any, path: str) -> float:
+    v = _float(value, path)
+    if v < 0:
+        raise SceneError(path, f"must be >= 0, got {v:g}")
+    return v
+
+
+def _int(value: Any, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise SceneError(path, f"expected an integer, got {_tname(value)}")
+    return value
+
+
+def _bool(value: Any, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise SceneError(path, f"expected true or false, got {_tname(value)}")
+    return value
+
+
+def _str(value: Any, path: str) -> str:
+    if not isinstance(value, str):
+        raise SceneError(path, f"expected a string, got {_tname(value)}")
+    if not value.strip():
+        raise SceneError(path, "must not be empty")
+    return value
+
+
+def _array(value: Any, path: str) -> list:
+    if not isinstance(value, (list, tuple)):
+        raise SceneError(path, f"expected an array, got {_tname(value)}")
+    return list(value)
+
+
+def _vector(value: Any, n: int, path: str) -> tuple[float, ...]:
+    items = _array(value, path)
+    if len(items) != n:
+        raise SceneError(path, f"expected {n} number(s) (one per dimension), got {len(items)}")
+    return tuple(_float(v, f"{path}[{k}]") for k, v in enumerate(items))
+
+
+def _variables(dim: int) -> tuple[str, ...]:
+    return ("x",) if dim == 1 else ("x", "y")
+
+
+def _expr(value: str, dim: int, path: str) -> str:
+    try:
+        compile_expr(value, _variables(dim))
+    except ExprError as exc:
+        raise SceneError(path, f"invalid expression: {exc}") from None
+    return value
+
+
+def _number_or_expr(value: Any, dim: int, path: str) -> float | str:
+    if isinstance(value, str):
+        return _expr(value, dim, path)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(path, f"expected a number or an expression string, got {_tname(value)}")
+    return _float(value, path)
+
+
+def _resolve(path: str, base_dir: Path | None) -> str:
+    if base_dir is None or Path(path).is_absolute():
+        return path
+    return str(Path(base_dir) / path)
+
+
+# ---------------------------------------------------------------------------
+# Sections
+# ---------------------------------------------------------------------------
+
+
+def _fmt_extent(extent: tuple[tuple[float, float], ...]) -> str:
+    return " x ".join(f"[{a:g}, {b:g}]" for a, b in extent)
+
+
+def _parse_header(d: Mapping) -> tuple[str, int, float]:
+    sc = _table(_required(d, "scene", ""), "scene")
+    _check_keys(sc, _SCENE_KEYS, "scene")
+    name = _str(_required(sc, "name", "scene"), "scene.name")
+    dim = _int(_required(sc, "dim", "scene"), "scene.dim")
+    if dim not in (1, 2):
+        raise SceneError("scene.dim", f"must be 1 or 2, got {dim}")
+    t_end = _positive(_required(sc, "t_end", "scene"), "scene.t_end")
+    return name, dim, t_end
+
+
+def _parse_extent(value: Any, dim: int) -> tuple[tuple[float, float], ...]:
+    path = "terrain.extent"
+    rows = _array(value, path)
+    if len(rows) != dim:
+        raise SceneError(path, f"expected {dim} [lo, hi] pair(s) for dim = {dim}, got {len(rows)}")
+    out = []
+    for k, row in enumerate(rows):
+        lo, hi = _vector(row, 2, f"{path}[{k}]")
+        if hi <= lo:
+            raise SceneError(f"{path}[{k}]", f"upper bound {hi:g} must be > lower bound {lo:g}")
+        out.append((lo, hi))
+    return tuple(out)
+
+
+def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: bool) -> Terrain:
+    tt = _table(_required(d, "terrain", ""), "terrain")
+    _check_keys(tt, _TERRAIN_KEYS, "terrain")
+    has_expr, has_dem = "expr" in tt, "dem" in tt
+    if has_expr == has_dem:
+        what = "both" if has_expr else "neither"
+        raise SceneError("terrain", f"exactly one of 'expr' and 'dem' is required, got {what}")
+    if has_expr:
+        expr = _expr(_str(tt["expr"], "terrain.expr"), dim, "terrain.expr")
+        extent = _parse_extent(_required(tt, "extent", "terrain"), dim)
+        terrain = Terrain(extent=extent, expr=expr)
+        _check_expr_finite(terrain, dim)
+        return terrain
+    if dim != 2:
+        raise SceneError("terrain.dem", "a DEM terrain needs scene.dim = 2")
+    dem = _resolve(_str(tt["dem"], "terrain.dem"), base_dir)
+    extent = _parse_extent(tt["extent"], dim) if "extent" in tt else None
+    if not check_files:
+        if extent is None:
+            raise SceneError("terrain.extent", "required when DEM files are not checked")
+        return Terrain(extent=extent, dem=dem)
+    try:
+        dem_extent = make_terrain(Terrain(extent=((0, 1), (0, 1)), dem=dem), dim).extent
+    except TerrainError as exc:
+        raise SceneError("terrain.dem", str(exc)) from None
+    if extent is None:
+        extent = dem_extent
+    elif not _inside(extent, dem_extent):
+        raise SceneError(
+            "terrain.extent",
+            f"{_fmt_extent(extent)} extends beyond the DEM extent {_fmt_extent(dem_extent)}",
+        )
+    return Terrain(extent=tuple(extent), dem=dem)
+
+
+def _check_expr_finite(terrain: Terrain, dim: int) -> None:
+    """Sample the terrain expression over the extent; it must be finite."""
+    axes = [np.linspace(a, b, 101 if dim == 1 else 41) for a, b in terrain.extent]
+    grids = np.meshgrid(*axes, indexing="ij")
+    pos = np.stack([g.ravel() for g in grids], axis=1)
+    z = make_terrain(terrain, dim).elevation(pos)
+    bad = ~np.isfinite(z)
+    if bad.any():
+        p = ", ".join(f"{v:g}" for v in pos[np.argmax(bad)])
+        raise SceneError("terrain.expr", f"expression is not finite at ({p})")
+
+
+def _inside(inner, outer, tol: float = 1e-9) -> bool:
+    return all(
+        a >= c - tol * max(1.0, abs(c)) and b <= d + tol * max(1.0, abs(d))
+        for (a, b), (c, d) in zip(inner, outer, strict=True)
+    )
+
+
+def _check_bbox(lo, hi, extent, path: str) -> None:
+    """Raise if the box [lo, hi] is not entirely inside ``extent``."""
+    overlap = all(a < d and b > c for a, b, (c, d) in zip(lo, hi, extent, strict=True))
+    box = _fmt_extent(tuple(zip(lo, hi, strict=True)))
+    if not overlap:
+        raise SceneError(
+            path, f"region {box} lies outside the terrain extent {_fmt_extent(extent)}"
+        )
+    if not _inside(tuple(zip(lo, hi, strict=True)), extent):
+        raise SceneError(
+            path, f"region {box} extends outside the terrain extent {_fmt_extent(extent)}"
+        )
+
+
+def _parse_region(
+    r: Any, k: int, dim: int, extent, base_dir: Path | None, check_files: bool
+) -> Region:
+    path = f"water.regions[{k}]"
+    rt = _table(r, path)
+    _check_keys(rt, _REGION_KEYS, path)
+    kind = _str(_required(rt, "kind", path), f"{path}.kind")
+    if kind not in _REGION_KINDS:
+        close = difflib.get_close_matches(kind, _REGION_KINDS, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise SceneError(
+            f"{path}.kind", f"unknown kind '{kind}'{hint} ({', '.join(_REGION_KINDS)})"
+        )
+    fields: dict[str, Any] = {"kind": kind}
+    fields.update(_parse_depth_source(rt, kind, dim, path))
+    for key in _REGION_KEYS:
+        if key not in ("kind", "depth", "level", "velocity", *_KIND_KEYS[kind]) and key in rt:
+            raise SceneError(f"{path}.{key}", f"not used by a region of kind '{kind}'")
+    fields.update(_parse_shape(rt, kind, dim, extent, path, base_dir, check_files))
+    if "velocity" in rt:
+        items = _array(rt["velocity"], f"{path}.velocity")
+        if len(items) != dim:
+            raise SceneError(
+                f"{path}.velocity",
+                f"expected {dim} component(s) (one per dimension), got {len(items)}",
+            )
+        fields["velocity"] = tuple(
+            _number_or_expr(v, dim, f"{path}.velocity[{i}]") for i, v in enumerate(items)
+        )
+    return Region(**fields)
+
+
+def _parse_depth_source(rt: Mapping, kind: str, dim: int, path: str) -> dict[str, Any]:
+    given = [key for key in ("depth", "level", "raster") if key in rt]
+    if len(given) != 1:
+        what = " and ".join(given) if given else "none"
+        raise SceneError(path, f"exactly one of depth, level, raster is required, got {what}")
+    if kind == "raster" and given[0] != "raster":
+        raise SceneError(f"{path}.raster", "a region of kind 'raster' needs raster = <file>")
+    if "depth" in rt:
+        depth = _number_or_expr(rt["depth"], dim, f"{path}.depth")
+        if isinstance(depth, float) and depth < 0:
+            raise SceneError(f"{path}.depth", f"must be >= 0, got {depth:g}")
+        return {"depth": depth}
+    if "level" in rt:
+        return {"level": _float(rt["level"], f"{path}.level")}
+    return {}
+
+
+def _parse_shape(
+    rt: Mapping, kind: str, dim: int, extent, path: str, base_dir: Path | None, check_files: bool
+) -> dict[str, Any]:
+    if kind == "all":
+        return {}
+    if kind == "box":
+        lo = _vector(_required(rt, "lo", path), dim, f"{path}.lo")
+        hi = _vector(_required(rt, "hi", path), dim, f"{path}.hi")
+        for k, (a, b) in enumerate(zip(lo, hi, strict=True)):
+            if b <= a:
+                raise SceneError(f"{path}.hi", f"hi[{k}] = {b:g} must be > lo[{k}] = {a:g}")
+        _check_bbox(lo, hi, extent, path)
+        return {"lo": lo, "hi": hi}
+    if kind == "circle":
+        center = _vector(_required(rt, "center", path), dim, f"{path}.center")
+        radius = _positive(_required(rt, "radius", path), f"{path}.radius")
+        _check_bbox([c - radius for c in center], [c + radius for c in center], extent, path)
+        return {"center": center, "radius": radius}
+    if dim != 2:
+        raise SceneError(f"{path}.kind", f"a region of kind '{kind}' needs scene.dim = 2")
+    if kind == "polygon":
+        return {"vertices": _parse_polygon(rt, extent, path)}
+    return {"raster": _parse_raster(rt, path, base_dir, check_files)}
+
+
+def _parse_polygon(rt: Mapping, extent, path: str) -> tuple[tuple[float, float], ...]:
+    vpath = f"{path}.vertices"
+    items = _array(_required(rt, "vertices", path), vpath)
+    if len(items) < 3:
+        raise SceneError(vpath, f"a polygon needs at least 3 vertices, got {len(items)}")
+    verts = tuple(_vector(v, 2, f"{vpath}[{i}]") for i, v in enumerate(items))
+    arr = np.array(verts)
+    _check_bbox(arr.min(axis=0), arr.max(axis=0), extent, path)
+    return verts  # type: ignore[return-value]
+
+
+def _parse_raster(rt: Mapping, path: str, base_dir: Path | None, check_files: bool) -> str:
+    raster = _resolve(_str(rt["raster"], f"{path}.raster"), base_dir)
+    if check_files:
+        try:
+            read_esri_ascii(raster)
+        except TerrainError as exc:
+            raise SceneError(f"{path}.raster", str(exc)) from None
+    return raster
+
+
+def _parse_water(
+    d: Mapping, dim: int, extent, base_dir: Path | None, check_files: bool
+) -> WaterLayer | None:
+    if "water" not in d:
+        return None
+    wt = _table(d["water"], "water")
+    _check_keys(wt, _WATER_KEYS, "water")
+    spacing = _positive(_required(wt, "spacing", "water"), "water.spacing")
+    kw: dict[str, float] = {}
+    if "manning" in wt:
+        kw["manning"] = _nonneg(wt["manning"], "water.manning")
+    if "density" in wt:
+        kw["density"] = _positive(wt["density"], "water.density")
+    regions = _array(_required(wt, "regions", "water"), "water.regions")
+    if not regions:
+        raise SceneError("water.regions", "at least one region is required")
+    parsed = tuple(
+        _parse_region(r, k, dim, extent, base_dir, check_files) for k, r in enumerate(regions)
+    )
+    return WaterLayer(spacing=spacing, regions=parsed, **kw)
+
+
+def _parse_walls(d: Mapping, dim: int) -> tuple[Wall, ...]:
+    walls = []
+    for k, w in enumerate(_array(d.get("walls", []), "walls")):
+        path = f"walls[{k}]"
+        wt = _table(w, path)
+        _check_keys(wt, ("points",), path)
+        items = _array(_required(wt, "points", path), f"{path}.points")
+        if dim == 1 and len(items) != 1:
+            raise SceneError(f"{path}.points", f"a 1D wall is one point [[x]], got {len(items)}")
+        if dim == 2 and len(items) < 2:
+            raise SceneError(
+                f"{path}.points", f"a 2D wall needs at least 2 points, got {len(items)}"
+            )
+        pts = tuple(_vector(p, dim, f"{path}.points[{i}]") for i, p in enumerate(items))
+        walls.append(Wall(points=pts))
+    return tuple(walls)
+
+
+def _parse_gauges(d: Mapping, dim: int, extent) -> tuple[Gauge, ...]:
+    gauges: list[Gauge] = []
+    for k, g in enumerate(_array(d.get("gauges", []), "gauges")):
+        path = f"gauges[{k}]"
+        gt = _table(g, path)
+        _check_keys(gt, ("name", "position"), path)
+        name = _str(gt["name"], f"{path}.name") if "name" in gt else f"G{k + 1}"
+        if any(other.name == name for other in gauges):
+            raise SceneError(f"{path}.name", f"duplicate gauge name '{name}'")
+        pos = _vector(_required(gt, "position", path), dim, f"{path}.position")
+        if not _inside(tuple((p, p) for p in pos), extent):
+            raise SceneError(
+                f"{path}.position",
+                f"gauge at ({', '.join(f'{p:g}' for p in pos)}) is outside the terrain extent "
+                f"{_fmt_extent(extent)}",
+            )
+        gauges.append(Gauge(name=name, position=pos))
+    return tuple(gauges)
+
+
+def _parse_dataclass(d: Mapping, key: str, cls: type) -> Any:
+    if key not in d:
+        return cls()
+    table = _table(d[key], key)
+    known = tuple(f.name for f in dataclasses.fields(cls))
+    _check_keys(table, known, key)
+    defaults = cls()
+    kw = {}
+    for name, value in table.items():
+        default = getattr(defaults, name)
+        path = f"{key}.{name}"
+        if isinstance(default, bool):
+            kw[name] = _bool(value, path)
+        elif isinstance(default, int):
+            kw[name] = _int(value, path)
+        else:
+            kw[name] = _float(value, path)
+    return cls(**kw)
+
+
+_NUMERICS_RULES = {
+    "l_factor": ("> 0", lambda v: v > 0),
+    "alpha": (">= 0", lambda v: v >= 0),
+    "depth_floor": ("> 0", lambda v: v > 0),
+    "dt_max": ("> 0", lambda v: v > 0),
+}
+
+
+def _parse_numerics(d: Mapping) -> Numerics:
+    num = _parse_dataclass(d, "numerics", Numerics)
+    if not 0 < num.cfl <= 1:
+        raise SceneError("numerics.cfl", f"must be in (0, 1], got {num.cfl:g}")
+    for name, (text, ok) in _NUMERICS_RULES.items():
+        if hasattr(num, name) and not ok(getattr(num, name)):
+            raise SceneError(f"numerics.{name}", f"must be {text}, got {getattr(num, name):g}")
+    return num
+
+
+def _parse_output(d: Mapping) -> Output:
+    out = _parse_dataclass(d, "output", Output)
+    if out.every < 0:
+        raise SceneError("output.every", f"must be >= 0, got {out.every:g}")
+    return out
+
+
+def _param_value(value: Any, path: str) -> Any:
+    if isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, float)):
+        return value if isinstance(value, int) else _float(value, path)
+    if isinstance(value, (list, tuple)):
+        return tuple(_param_scalar(v, f"{path}[{i}]") for i, v in enumerate(value))
+    raise SceneError(
+        path, f"parameters must be numbers, strings, booleans or arrays, got {_tname(value)}"
+    )
+
+
+def _param_scalar(value: Any, path: str) -> Any:
+    if isinstance(value, (list, tuple, Mapping)):
+        raise SceneError(path, "parameter arrays must hold numbers, strings or booleans")
+    return _param_value(value, path)
+
+
+def _parse_params(d: Mapping) -> dict[str, Any]:
+    table = _table(d.get("params", {}), "params")
+    return {str(k): _param_value(v, f"params.{k}") for k, v in table.items()}
+
+
+# ---------------------------------------------------------------------------
+# Public API
+# ---------------------------------------------------------------------------
+
+
+def scene_from_dict(
+    d: Mapping[str, Any],
+    *,
+    overrides: Mapping[str, str] | None = None,
+    base_dir: str | Path | None = None,
+    source: str = "",
+    check_files: bool = True,
+) -> Scene:
+    """Validate a parsed scene table and build a :class:`Scene`.
+
+    Parameters
+    ----------
+    d : mapping
+        The scene as parsed from TOML (see the module docstring for the layout).
+    overrides : mapping of str to str, optional
+        ``--set`` pairs, applied before validation (see :func:`parse_overrides`).
+    base_dir : str or Path, optional
+        Directory relative file paths are relative to; they are stored joined
+        to it.  Default: kept as given (relative to the working directory).
+    source : str, optional
+        Original TOML text, stored in ``Scene.source``.
+    check_files : bool, optional
+        Load the DEM and depth rasters to check them (default True).
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    SceneError
+        On the first invalid field.
+    """
+    d = _table(d, "<scene>")
+    if overrides:
+        d = apply_overrides(d, overrides)
+    base = Path(base_dir) if base_dir is not None else None
+    _check_keys(d, _TOP_KEYS, "")
+    name, dim, t_end = _parse_header(d)
+    terrain = _parse_terrain(d, dim, base, check_files)
+    return Scene(
+        name=name,
+        dim=dim,
+        t_end=t_end,
+        terrain=terrain,
+        water=_parse_water(d, dim, terrain.extent, base, check_files),
+        walls=_parse_walls(d, dim),
+        gauges=_parse_gauges(d, dim, terrain.extent),
+        numerics=_parse_numerics(d),
+        output=_parse_output(d),
+        params=_parse_params(d),
+        source=source,
+    )
+
+
+def load_scene(
+    path_or_text: str | Path,
+    *,
+    overrides: Mapping[str, str] | None = None,
+    base_dir: str | Path | None = None,
+) -> Scene:
+    """Load and validate a scene from a TOML file or TOML text.
+
+    Parameters
+    ----------
+    path_or_text : str or Path
+        A path (a ``Path``, or a one-line string naming an existing file or
+        ending in ``.toml``) or the TOML text itself.
+    overrides : mapping of str to str, optional
+        ``--set KEY=VALUE`` pairs, e.g. ``{"scene.t_end": "5"}``.
+    base_dir : str or Path, optional
+        Directory for relative file paths; default the scene file's directory
+        (or the working directory for text).
+
+    Returns
+    -------
+    Scene
+        With ``source`` holding the original TOML text (without overrides).
+
+    Raises
+    ------
+    SceneError
+        For unreadable files, TOML syntax errors and invalid fields.
+    """
+    text, file_dir = _read_source(path_or_text)
+    if base_dir is None:
+        base_dir = file_dir
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError("<toml>", f"invalid TOML: {exc}") from None
+    return scene_from_dict(d, overrides=overrides, base_dir=base_dir, source=text)
+
+
+def _read_source(path_or_text: str | Path) -> tuple[str, Path | None]:
+    is_path = isinstance(path_or_text, Path) or (
+        "\n" not in path_or_text
+        and (path_or_text.endswith(".toml") or Path(path_or_text).is_file())
+    )
+    if not is_path:
+        return str(path_or_text), None
+    path = Path(path_or_text)
+    try:
+        return path.read_text(), path.parent
+    except FileNotFoundError:
+        raise SceneError("<file>", f"scene file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError("<file>", f"cannot read scene file {path}: {exc}") from None
+
+
+# ---------------------------------------------------------------------------
+# Overrides
+# ---------------------------------------------------------------------------
+
+_KEY_PART = re.compile(r"^([A-Za-z0-9_-]+)((?:\[\d+\])*)$")
+
+
+def parse_set_args(items: list[str]) -> dict[str, str]:
+    """Turn ``["KEY=VALUE", ...]`` (from ``--set``) into a dict."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise SceneError(item, "expected KEY=VALUE, e.g. scene.t_end=5")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def parse_overrides(overrides: Mapping[str, str]) -> dict[str, Any]:
+    """Parse override values as TOML values (bare words become strings)."""
+    return {key: _parse_value(value) for key, value in overrides.items()}
+
+
+def _parse_value(text: str) -> Any:
+    if not isinstance(text, str):
+        return text
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _split_key(key: str) -> list[str | int]:
+    steps: list[str | int] = []
+    for part in key.split("."):
+        m = _KEY_PART.match(part.strip())
+        if not m:
+            raise SceneError(key, f"malformed override key (part {part!r})")
+        steps.append(m.group(1))
+        steps.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+    return steps
+
+
+def apply_overrides(d: Mapping[str, Any], overrides: Mapping[str, str]) -> dict[str, Any]:
+    """Return a deep copy of ``d`` with the ``--set`` overrides applied."""
+    out = copy.deepcopy(dict(d))
+    for key, value in parse_overrides(overrides).items():
+        steps = _split_key(key)
+        node: Any = out
+        for step, nxt in itertools.pairwise(steps):
+            node = _descend(node, step, nxt, key)
+        _assign(node, steps[-1], value, key)
+    return out
+
+
+def _descend(node: Any, step: str | int, nxt: str | int, key: str) -> Any:
+    if isinstance(step, int):
+        if not isinstance(node, list) or step >= len(node):
+            raise SceneError(key, f"no array element [{step}] to override")
+        return node[step]
+    if not isinstance(node, dict):
+        raise SceneError(key, f"cannot set '{step}': parent is not a table")
+    if step not in node:
+        node[step] = {} if isinstance(nxt, str) else []
+    return node[step]
+
+
+def _assign(node: Any, step: str | int, value: Any, key: str) -> None:
+    if isinstance(step, int):
+        if not isinstance(node, list) or step >= len(node):
+            raise SceneError(key, f"no array element [{step}] to override")
+        node[step] = value
+    elif isinstance(node, dict):
+        node[step] = value
+    else:
+        raise SceneError(key, f"cannot set '{step}': parent is not a table")
+
+
+# ---------------------------------------------------------------------------
+# Writer
+# ---------------------------------------------------------------------------
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k, ensure_ascii=False)
+
+
+def _section(header: str, items: dict[str, Any]) -> list[str]:
+    lines = [header]
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in items.items() if v is not None]
+    return lines + [""]
+
+
+def scene_to_toml(scene: Scene) -> str:
+    """Write a scene as TOML text that :func:`scene_from_dict` reads back equal.
+
+    ``Scene.source`` is not written.
+    """
+    t = scene.terrain
+    parts = _section("[scene]", {"name": scene.name, "dim": scene.dim, "t_end": scene.t_end})
+    parts += _section("[terrain]", {"extent": t.extent, "expr": t.expr, "dem": t.dem})
+    if scene.water is not None:
+        w = scene.water
+        parts += _section(
+            "[water]", {"spacing": w.spacing, "manning": w.manning, "density": w.density}
+        )
+        for r in w.regions:
+            parts += _section("[[water.regions]]", dataclasses.asdict(r))
+    for wall in scene.walls:
+        parts += _section("[[walls]]", {"points": wall.points})
+    for g in scene.gauges:
+        parts += _section("[[gauges]]", {"name": g.name, "position": g.position})
+    parts += _section("[numerics]", dataclasses.asdict(scene.numerics))
+    parts += _section("[output]", dataclasses.asdict(scene.output))
+    if scene.params:
+        parts += _section("[params]", dict(scene.params))
+    return "\n".join(parts)

@@ -1,0 +1,94 @@
+"""Built-in scenes, by name (``parsph list``).
+
+Each scene module defines a :class:`BuiltinScene` subclass: its default
+parameters, the scene it builds from them (the same tables as a TOML scene
+file), what it monitors during the run, and the metrics it reports in
+``summary.json`` next to the reference values they are compared against.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+
+
+class BuiltinScene:
+    """Base class of the built-in scenes."""
+
+    name: str = ""
+    summary: str = ""
+    defaults: dict[str, Any] = {}
+
+    def params(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        p = copy.deepcopy(self.defaults)
+        for k, v in (overrides or {}).items():
+            if k not in p:
+                import difflib
+
+                from parsph.scene import SceneError
+
+                close = difflib.get_close_matches(k, list(p), n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise SceneError(f"params.{k}", f"unknown parameter of scene '{self.name}'"
+                                 f"{hint}; known: {', '.join(sorted(p))}")
+            p[k] = type(p[k])(v) if isinstance(p[k], float) and isinstance(v, int) else v
+        return p
+
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
+        """The scene tables (as in a TOML file) for parameters ``p``."""
+        raise NotImplementedError
+
+    def start(self, sim) -> dict[str, Any]:
+        """Monitoring state at t = 0."""
+        return {"volume0": sim.volume()}
+
+    def on_step(self, sim, state: dict[str, Any]) -> None:
+        """Called after every step."""
+
+    def metrics(self, sim, state: dict[str, Any]) -> tuple[dict, dict]:
+        """``(metrics, references)`` at the end of the run."""
+        return {"mass_rel_change": {"water": mass_rel_change(sim, state)}}, {
+            "mass_rel_change": {"max": 1e-12}}
+
+    def plot(self, sim, out_dir) -> list:
+        """PNG plots of the final state; default: a profile (1D) or a depth map (2D)."""
+        from parsph.io import plot_map_2d, plot_profile_1d
+
+        lay = sim.water
+        if sim.dim == 1:
+            xt = np.linspace(*sim.extent[0], 1000)
+            zt = sim.elevation(xt[:, None])
+            o = np.argsort(lay.x[:, 0])
+            z = sim.elevation(lay.x[o])
+            path = plot_profile_1d(out_dir / "profile.png", x_terrain=xt, z_terrain=zt,
+                                   layers={"water": (lay.x[o, 0], z, z + lay.h[o])},
+                                   exact=self.exact_profile(sim), title=self.name, t=sim.t)
+        else:
+            path = plot_map_2d(out_dir / "map.png", x=lay.x[:, 0], y=lay.x[:, 1],
+                               values=lay.h, label="water depth h (m)",
+                               title=f"{self.name}, t = {sim.t:.3g} s")
+        return [path]
+
+    def exact_profile(self, sim):
+        return None
+
+
+def mass_rel_change(sim, state) -> float:
+    v0 = state["volume0"]
+    return abs(sim.volume() - v0) / v0 if v0 > 0 else 0.0
+
+
+def l1_rel(area: np.ndarray, value: np.ndarray, exact: np.ndarray, norm: np.ndarray) -> float:
+    """Area-weighted relative L1 error :math:`\\sum A_i|f_i - f^e_i| / \\sum A_i |n_i|`."""
+    return float(np.sum(area * np.abs(value - exact)) / np.sum(area * np.abs(norm)))
+
+
+def registry() -> dict[str, BuiltinScene]:
+    """All built-in scenes by name, in ``parsph list`` order."""
+    from parsph.scenes import dam_break, lake_at_rest, thacker
+
+    scenes = [lake_at_rest.LakeAtRest(), dam_break.DamBreakDry(), dam_break.DamBreakWet(),
+              thacker.Thacker()]
+    return {s.name: s for s in scenes}

@@ -1,0 +1,359 @@
+"""Tests for scene loading, validation, overrides and writing."""
+
+import copy
+import tomllib
+
+import numpy as np
+import pytest
+
+from parsph.scene import Gauge, Numerics, Output, Region, SceneError, Terrain, Wall
+from parsph.scene_io import (
+    apply_overrides,
+    load_scene,
+    parse_set_args,
+    scene_from_dict,
+    scene_to_toml,
+)
+from parsph.terrain import write_esri_ascii
+
+LAKE = """
+[scene]
+name = "my-lake"
+dim = 1
+t_end = 20
+
+[terrain]
+extent = [[0.0, 25.0]]
+expr = "max(0, 0.2 - 0.05*(x-10)**2)"
+
+[water]
+spacing = 0.05
+manning = 0.01
+
+[[water.regions]]
+kind = "all"
+level = 0.5
+velocity = [0.0]
+
+[[water.regions]]
+kind = "box"
+lo = [1.0]
+hi = [2.0]
+depth = "0.4 - 0.01*x"
+velocity = ["0.1*x"]
+
+[[walls]]
+points = [[0.0]]
+
+[[gauges]]
+name = "G1"
+position = [12.0]
+
+[numerics]
+cfl = 0.3
+
+[output]
+every = 1.0
+vtk = true
+
+[params]
+emerged = false
+note = "hello"
+"""
+
+D2 = {
+    "scene": {"name": "basin", "dim": 2, "t_end": 5.0},
+    "terrain": {"extent": [[0.0, 10.0], [0.0, 4.0]], "expr": "0.01*x + 0.0*y"},
+    "water": {
+        "spacing": 0.1,
+        "regions": [
+            {"kind": "box", "lo": [0.0, 0.0], "hi": [2.0, 4.0], "depth": 0.3},
+            {"kind": "circle", "center": [5.0, 2.0], "radius": 1.0, "level": 0.2},
+            {"kind": "polygon", "vertices": [[6, 1], [8, 1], [7, 3]], "depth": "0.1*y"},
+        ],
+    },
+    "walls": [{"points": [[0.0, 0.0], [10.0, 0.0], [10.0, 4.0]]}],
+    "gauges": [{"name": "A", "position": [5.0, 2.0]}, {"position": [1, 1]}],
+}
+
+
+def _lake():
+    return tomllib.loads(LAKE)
+
+
+def _err(d, field, match="", **kw):
+    with pytest.raises(SceneError) as info:
+        scene_from_dict(d, **kw)
+    assert info.value.field == field, str(info.value)
+    assert f"'{field}'" in str(info.value)
+    assert match in str(info.value), str(info.value)
+    return info.value
+
+
+def test_load_lake_text():
+    s = load_scene(LAKE)
+    assert (s.name, s.dim, s.t_end) == ("my-lake", 1, 20.0)
+    assert isinstance(s.t_end, float)
+    assert s.terrain == Terrain(extent=((0.0, 25.0),), expr="max(0, 0.2 - 0.05*(x-10)**2)")
+    assert s.water.spacing == 0.05 and s.water.manning == 0.01 and s.water.density == 1000.0
+    assert s.water.regions[0] == Region(kind="all", level=0.5, velocity=(0.0,))
+    assert s.water.regions[1] == Region(
+        kind="box", lo=(1.0,), hi=(2.0,), depth="0.4 - 0.01*x", velocity=("0.1*x",)
+    )
+    assert s.walls == (Wall(points=((0.0,),)),)
+    assert s.gauges == (Gauge(name="G1", position=(12.0,)),)
+    assert s.numerics == Numerics(cfl=0.3)
+    assert s.output == Output(every=1.0, vtk=True)
+    assert s.params == {"emerged": False, "note": "hello"}
+    assert s.source == LAKE
+
+
+def test_load_from_file_and_overrides(tmp_path):
+    p = tmp_path / "lake.toml"
+    p.write_text(LAKE)
+    s = load_scene(p, overrides={"scene.t_end": "5", "water.spacing": "0.02"})
+    assert s.t_end == 5.0 and s.water.spacing == 0.02
+    assert s.source == LAKE
+    s = load_scene(
+        str(p),
+        overrides={
+            "params.emerged": "true",
+            "params.label": "bare-word",
+            "scene.name": '"quoted"',
+            "water.regions[0].level": "0.3",
+            "numerics.alpha": "0.5",
+        },
+    )
+    assert s.params["emerged"] is True and s.params["label"] == "bare-word"
+    assert s.name == "quoted" and s.water.regions[0].level == 0.3
+    assert s.numerics.alpha == 0.5 and s.numerics.cfl == 0.3
+
+
+def test_override_errors():
+    d = _lake()
+    _err(d, "scene.tend", "did you mean 't_end'", overrides={"scene.tend": "5"})
+    _err(d, "sene", "did you mean 'scene'", overrides={"sene.t_end": "5"})
+    _err(d, "scene.t_end", "expected a number", overrides={"scene.t_end": "soon"})
+    with pytest.raises(SceneError, match=r"no array element \[5\]"):
+        scene_from_dict(d, overrides={"water.regions[5].level": "1"})
+    with pytest.raises(SceneError, match="not a table"):
+        scene_from_dict(d, overrides={"scene.t_end.x": "1"})
+    with pytest.raises(SceneError, match="malformed override key"):
+        scene_from_dict(d, overrides={"scene..t_end": "1"})
+    assert d == _lake()  # input is not mutated
+    assert apply_overrides({}, {"a.b": "[1, 2]"}) == {"a": {"b": [1, 2]}}
+
+
+def test_parse_set_args():
+    assert parse_set_args(["scene.t_end=5", "params.s = a=b"]) == {
+        "scene.t_end": "5",
+        "params.s": "a=b",
+    }
+    with pytest.raises(SceneError, match="KEY=VALUE"):
+        parse_set_args(["oops"])
+
+
+def test_2d_scene():
+    s = scene_from_dict(D2)
+    assert s.dim == 2 and len(s.water.regions) == 3
+    assert s.water.regions[2].vertices == ((6.0, 1.0), (8.0, 1.0), (7.0, 3.0))
+    assert s.gauges[1] == Gauge(name="G2", position=(1.0, 1.0))
+    assert s.walls[0].points[1] == (10.0, 0.0)
+    assert s.source == ""
+
+
+def test_roundtrip_writer(tmp_path):
+    for s in (load_scene(LAKE), scene_from_dict(D2)):
+        s = scene_from_dict(tomllib.loads(s.source)) if s.source else s
+        assert scene_from_dict(tomllib.loads(scene_to_toml(s))) == s
+    s = scene_from_dict({**D2, "params": {"k": 3, "xs": [1.5, 2.0], "quote": 'a "b"\n'}})
+    assert scene_from_dict(tomllib.loads(scene_to_toml(s))) == s
+
+
+def test_missing_file():
+    _err({}, "scene", "required")
+    with pytest.raises(SceneError, match="scene file not found"):
+        load_scene("/nonexistent/dir/scene.toml")
+
+
+def test_toml_syntax_error():
+    with pytest.raises(SceneError, match="invalid TOML"):
+        load_scene("[scene\nname = 1\n")
+
+
+def _mod(path, value, base=None):
+    """Copy of the base scene with ``path`` (list of keys) set (or deleted if value is ...)."""
+    d = copy.deepcopy(base if base is not None else _lake())
+    node = d
+    for key in path[:-1]:
+        node = node[key]
+    if value is ...:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return d
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "match"),
+    [
+        (["scene", "nmae"], "x", "scene.nmae", "did you mean 'name'"),
+        (["terrain", "exprr"], "x", "terrain.exprr", "did you mean 'expr'"),
+        (["water", "spacingg"], 1, "water.spacingg", "did you mean 'spacing'"),
+        (["water", "regions", 1, "velocty"], [0], "water.regions[1].velocty", "'velocity'"),
+        (["numerics", "cfll"], 0.1, "numerics.cfll", "'cfl'"),
+        (["output", "evry"], 0.1, "output.evry", "'every'"),
+        (["walls", 0, "point"], [[1.0]], "walls[0].point", "'points'"),
+        (["gauges", 0, "pos"], [1.0], "gauges[0].pos", "'position'"),
+        (["extra"], 1, "extra", "unknown key"),
+        (["scene", "name"], ..., "scene.name", "required"),
+        (["scene", "name"], 3, "scene.name", "expected a string"),
+        (["scene", "dim"], 3, "scene.dim", "must be 1 or 2"),
+        (["scene", "dim"], 1.0, "scene.dim", "expected an integer"),
+        (["scene", "dim"], True, "scene.dim", "expected an integer"),
+        (["scene", "t_end"], 0, "scene.t_end", "must be > 0"),
+        (["scene", "t_end"], -1.0, "scene.t_end", "must be > 0"),
+        (["scene", "t_end"], True, "scene.t_end", "expected a number"),
+        (["scene", "t_end"], "20", "scene.t_end", "expected a number"),
+        (["water", "spacing"], 0.0, "water.spacing", "must be > 0"),
+        (["water", "spacing"], -0.1, "water.spacing", "must be > 0"),
+        (["water", "manning"], -0.1, "water.manning", "must be >= 0"),
+        (["water", "density"], False, "water.density", "expected a number"),
+        (["water", "regions"], [], "water.regions", "at least one"),
+        (["water", "regions", 1, "depth"], -0.1, "water.regions[1].depth", "must be >= 0"),
+        (["water", "regions", 1, "depth"], "0.4 - z", "water.regions[1].depth", "'z'"),
+        (["water", "regions", 1, "depth"], True, "water.regions[1].depth", "number or an"),
+        (["water", "regions", 1, "depth"], ..., "water.regions[1]", "got none"),
+        (["water", "regions", 0, "depth"], 0.1, "water.regions[0]", "got depth and level"),
+        (["water", "regions", 0, "level"], "0.5", "water.regions[0].level", "expected a number"),
+        (["water", "regions", 0, "velocity"], [0, 1], "water.regions[0].velocity", "expected 1"),
+        (["water", "regions", 1, "velocity"], ["0.1*y"], "water.regions[1].velocity[0]", "'y'"),
+        (["water", "regions", 0, "kind"], "boxx", "water.regions[0].kind", "did you mean 'box'"),
+        (["water", "regions", 0, "lo"], [1.0], "water.regions[0].lo", "not used by a region"),
+        (["water", "regions", 1, "lo"], [3.0], "water.regions[1].hi", "must be > lo"),
+        (["water", "regions", 1, "hi"], [2.0, 3.0], "water.regions[1].hi", "expected 1"),
+        (["water", "regions", 1, "hi"], ..., "water.regions[1].hi", "required"),
+        (["water", "regions", 1, "hi"], [30.0], "water.regions[1]", "outside the terrain extent"),
+        (["water", "regions", 1, "lo"], [-1.0], "water.regions[1]", "extends outside the terrain"),
+        (["water", "regions", 1, "kind"], "polygon", "water.regions[1].lo", "not used"),
+        (["terrain", "extent"], [[5.0, 5.0]], "terrain.extent[0]", "must be > lower"),
+        (["terrain", "extent"], [[5.0, 1.0]], "terrain.extent[0]", "must be > lower"),
+        (["terrain", "extent"], [[0, 1], [0, 1]], "terrain.extent", "expected 1"),
+        (["terrain", "extent"], ..., "terrain.extent", "required"),
+        (["terrain", "expr"], "x +* 2", "terrain.expr", "invalid expression"),
+        (["terrain", "expr"], "__import__('os')", "terrain.expr", "__import__"),
+        (["terrain", "expr"], "log(x - 1)", "terrain.expr", "not finite"),
+        (["terrain", "expr"], ..., "terrain", "got neither"),
+        (["terrain", "dem"], "a.asc", "terrain", "got both"),
+        (["walls", 0, "points"], [[0.0, 1.0]], "walls[0].points[0]", "expected 1"),
+        (["walls", 0, "points"], [[0.0], [1.0]], "walls[0].points", "one point"),
+        (["walls", 0, "points"], [["a"]], "walls[0].points[0][0]", "expected a number"),
+        (["gauges", 0, "position"], [30.0], "gauges[0].position", "outside the terrain extent"),
+        (["gauges", 0, "position"], [1.0, 2.0], "gauges[0].position", "expected 1"),
+        (["gauges", 0, "name"], 1, "gauges[0].name", "expected a string"),
+        (["numerics", "cfl"], 0.0, "numerics.cfl", "(0, 1]"),
+        (["numerics", "cfl"], 1.5, "numerics.cfl", "(0, 1]"),
+        (["numerics", "cfl"], True, "numerics.cfl", "expected a number"),
+        (["numerics", "dt_max"], 0.0, "numerics.dt_max", "> 0"),
+        (["output", "every"], -1.0, "output.every", ">= 0"),
+        (["output", "vtk"], 1, "output.vtk", "true or false"),
+        (["params", "nested"], {"a": 1}, "params.nested", "parameters must be"),
+        (["numerics"], 1, "numerics", "expected a table"),
+    ],
+)
+def test_validation_errors(path, value, field, match):
+    _err(_mod(path, value), field, match)
+
+
+def test_region_1d_polygon_and_raster_need_2d():
+    d = _mod(["water", "regions", 1], {"kind": "polygon", "vertices": [[0, 0]] * 3, "depth": 1})
+    _err(d, "water.regions[1].kind", "dim = 2")
+    d = _mod(["water", "regions", 1], {"kind": "raster", "raster": "h.asc"})
+    _err(d, "water.regions[1].kind", "dim = 2")
+
+
+@pytest.mark.parametrize(
+    ("region", "field", "match"),
+    [
+        (
+            {"kind": "circle", "center": [9.5, 2.0], "radius": 1.0, "depth": 1},
+            "",
+            "extends outside",
+        ),
+        ({"kind": "circle", "center": [20.0, 2.0], "radius": 1.0, "depth": 1}, "", "lies outside"),
+        ({"kind": "circle", "center": [5.0, 2.0], "radius": 0.0, "depth": 1}, ".radius", "> 0"),
+        ({"kind": "circle", "center": [5.0], "radius": 1.0, "depth": 1}, ".center", "expected 2"),
+        ({"kind": "polygon", "vertices": [[1, 1], [2, 1]], "depth": 1}, ".vertices", "3 vertices"),
+        ({"kind": "polygon", "vertices": [[1, 1], [2, 1], [2, 9]], "depth": 1}, "", "outside the"),
+        ({"kind": "polygon", "vertices": [[1, 1], [2, 1], [2]], "depth": 1}, ".vertices[2]", "2"),
+        ({"kind": "raster", "depth": 1.0}, ".raster", "needs raster"),
+        ({"kind": "raster", "raster": "missing.asc"}, ".raster", "file not found"),
+        ({"kind": "box", "lo": [0, 0], "hi": [1, 1], "raster": "h.asc"}, ".raster", "not used"),
+        ({"kind": "box", "lo": [0, 0], "hi": [1, 1], "raster": "h", "depth": 1}, "", "exactly one"),
+        ({"kind": "all", "depth": 1, "velocity": [0.0]}, ".velocity", "expected 2"),
+    ],
+)
+def test_2d_region_errors(tmp_path, region, field, match):
+    d = copy.deepcopy(D2)
+    d["water"]["regions"].append(region)
+    _err(d, f"water.regions[3]{field}", match, base_dir=tmp_path)
+
+
+def test_2d_other_errors():
+    _err(_mod(["walls", 0, "points"], [[0.0, 0.0]], D2), "walls[0].points", "at least 2")
+    _err(_mod(["walls", 0, "points"], [[0.0], [1.0]], D2), "walls[0].points[0]", "expected 2")
+    _err(_mod(["gauges", 1, "position"], [1.0, 4.5], D2), "gauges[1].position", "outside the")
+    _err(_mod(["gauges", 1, "name"], "A", D2), "gauges[1].name", "duplicate")
+    _err(_mod(["terrain", "extent"], [[0, 1], [2, 1]], D2), "terrain.extent[1]", "must be >")
+    d = _mod(["terrain", "extent"], [[0, 1]], D2)
+    _err(d, "terrain.extent", "expected 2")
+
+
+def _dem_scene(dem="valley.asc", **terrain):
+    return {
+        "scene": {"name": "valley", "dim": 2, "t_end": 1.0},
+        "terrain": {"dem": dem, **terrain},
+        "water": {
+            "spacing": 0.5,
+            "regions": [{"kind": "raster", "raster": "h0.asc"}, {"kind": "all", "level": 1.0}],
+        },
+    }
+
+
+def test_dem_scene(tmp_path):
+    Z = np.add.outer(np.arange(4.0), np.arange(5.0))
+    write_esri_ascii(tmp_path / "valley.asc", 0.0, 0.0, 1.0, Z)
+    H = np.where(Z > 3, np.nan, 0.5)  # NODATA allowed in depth rasters
+    write_esri_ascii(tmp_path / "h0.asc", 0.0, 0.0, 1.0, H)
+    # relative paths are relative to the scene file's directory
+    (tmp_path / "lake.toml").write_text(
+        scene_to_toml(scene_from_dict(_dem_scene(), base_dir=tmp_path)).replace(
+            str(tmp_path) + "/", ""
+        )
+    )
+    assert 'dem = "valley.asc"' in (tmp_path / "lake.toml").read_text()
+    s = load_scene(tmp_path / "lake.toml")
+    assert s.terrain.extent == ((0.0, 4.0), (0.0, 3.0))  # from the DEM
+    assert s.terrain.dem == str(tmp_path / "valley.asc")
+    assert s.water.regions[0].raster == str(tmp_path / "h0.asc")
+    s2 = scene_from_dict(_dem_scene(extent=[[1, 2], [1, 2]]), base_dir=tmp_path)
+    assert s2.terrain.extent == ((1.0, 2.0), (1.0, 2.0))
+    assert scene_from_dict(tomllib.loads(scene_to_toml(s2))) == s2
+    d = _dem_scene(extent=[[0, 5], [0, 3]])
+    _err(d, "terrain.extent", "beyond the DEM extent", base_dir=tmp_path)
+    _err(_mod(["scene", "dim"], 1, _dem_scene()), "terrain.dem", "dim = 2", base_dir=tmp_path)
+
+
+def test_dem_errors(tmp_path):
+    _err(_dem_scene("missing.asc"), "terrain.dem", "file not found", base_dir=tmp_path)
+    (tmp_path / "nan.asc").write_text(
+        "ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999\n"
+        "-9999 -9999\n-9999 -9999\n"
+    )
+    e = _err(_dem_scene("nan.asc"), "terrain.dem", "4 NODATA/NaN", base_dir=tmp_path)
+    assert "nan.asc" in str(e)
+    write_esri_ascii(tmp_path / "ok.asc", 0.0, 0.0, 1.0, np.zeros((3, 3)))
+    d = _dem_scene("ok.asc")
+    _err(d, "water.regions[0].raster", "h0.asc: file not found", base_dir=tmp_path)
+    s = scene_from_dict(_dem_scene("nothere.asc", extent=[[0, 1], [0, 1]]), check_files=False)
+    assert s.terrain.dem == "nothere.asc"
