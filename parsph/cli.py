@@ -15,13 +15,27 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list the built-in scenes")
     r = sub.add_parser("run", help="run a built-in scene or a TOML scene file")
-    r.add_argument("scene", nargs="?", default=DEFAULT_SCENE,
-                   help=f"built-in scene name or TOML file (default: {DEFAULT_SCENE})")
+    r.add_argument(
+        "scene",
+        nargs="?",
+        default=DEFAULT_SCENE,
+        help=f"built-in scene name or TOML file (default: {DEFAULT_SCENE})",
+    )
     r.add_argument("--out", type=Path, default=None, help="output folder (default runs/SCENE)")
-    r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scene field, e.g. water.spacing=0.01 or params.emerged=true")
-    r.add_argument("--threads", type=int, default=None,
-                   help="Numba threads per rank (default: NUMBA_NUM_THREADS or 1)")
+    r.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scene field, e.g. water.spacing=0.01 or params.emerged=true",
+    )
+    r.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="Numba threads per rank (default: NUMBA_NUM_THREADS or 1)",
+    )
     r.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -60,15 +74,19 @@ def _run(args) -> int:
         return 2
     if seam.size > 1:
         if seam.is_root:
-            print("parsph: error: runs on more than one MPI rank need the domain decomposition "
-                  "(not in this release); run serially or with threads (--threads N)",
-                  file=sys.stderr)
+            print(
+                "parsph: error: runs on more than one MPI rank need the domain decomposition "
+                "(not in this release); run serially or with threads (--threads N)",
+                file=sys.stderr,
+            )
         return 2
     out = args.out or Path("runs") / resolved.scene.name
     summary = run(resolved, out, seam=seam, progress=not args.quiet, threads=threads)
     if seam.is_root:
-        print(f"parsph: {summary['status']}: {resolved.scene.name}, {summary['steps']} steps, "
-              f"{summary['wall_s']:.1f} s wall; summary in {out / 'summary.json'}")
+        print(
+            f"parsph: {summary['status']}: {resolved.scene.name}, {summary['steps']} steps, "
+            f"{summary['wall_s']:.1f} s wall; summary in {out / 'summary.json'}"
+        )
         for k, v in summary["metrics"].items():
             print(f"  {k} = {v}")
         if summary.get("message"):

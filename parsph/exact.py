@@ -73,8 +73,9 @@ def stoker(x: np.ndarray, t: float, h_l: float, h_r: float, x0: float = 0.0, g: 
     return h, u
 
 
-def thacker_planar(x, y, t, a: float = 1.0, h0: float = 0.1, eta: float = 0.5,
-                   center=(2.0, 2.0), g: float = G):
+def thacker_planar(
+    x, y, t, a: float = 1.0, h0: float = 0.1, eta: float = 0.5, center=(2.0, 2.0), g: float = G
+):
     """Thacker's planar oscillation in the paraboloid :math:`z = -h_0 (1 - r^2/a^2)`.
 
     .. math::

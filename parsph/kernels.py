@@ -37,7 +37,7 @@ def sigma(dim: int) -> float:
 def w(r: float, l: float, dim: int) -> float:
     """Kernel value W(r, l)."""
     q = r / l
-    s = sigma(dim) / l**dim
+    s = sigma(dim) / (l if dim == 1 else l * l)
     if q < 1.0:
         return s * (1.0 - 1.5 * q * q + 0.75 * q * q * q)
     if q < 2.0:
@@ -50,10 +50,21 @@ def w(r: float, l: float, dim: int) -> float:
 def dwdr(r: float, l: float, dim: int) -> float:
     """Radial derivative dW/dr (non-positive)."""
     q = r / l
-    s = sigma(dim) / l ** (dim + 1)
+    s = sigma(dim) / (l * l if dim == 1 else l * l * l)
     if q < 1.0:
         return s * (-3.0 * q + 2.25 * q * q)
     if q < 2.0:
         t = 2.0 - q
         return -s * 0.75 * t * t
     return 0.0
+
+
+def w_array(r, l, dim: int):
+    """Vectorised kernel values (NumPy) for post-processing and sampling."""
+    import numpy as np
+
+    q = np.asarray(r, float) / l
+    s = (2.0 / 3.0 if dim == 1 else 10.0 / (7.0 * math.pi)) / np.asarray(l, float) ** dim
+    inner = 1.0 - 1.5 * q * q + 0.75 * q**3
+    outer = 0.25 * np.clip(2.0 - q, 0.0, None) ** 3
+    return s * np.where(q < 1.0, inner, outer)

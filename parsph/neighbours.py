@@ -58,32 +58,66 @@ def _linear(c: np.ndarray, shape: np.ndarray) -> np.ndarray:
     return c[:, 0] * shape[1] + c[:, 1]
 
 
-def neighbour_list(
-    x_t: np.ndarray, l_t: np.ndarray, x_s: np.ndarray, l_s: np.ndarray, cells: CellList,
-    exclude_self: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Neighbours of targets ``x_t`` among sources ``x_s`` (binned in ``cells``).
+class NeighbourSearch:
+    """Builds canonical neighbour lists; remembers the largest list seen so far.
 
-    With ``exclude_self`` the targets are the first ``len(x_t)`` sources and a
-    target is not its own neighbour.  Returns ``(start, nbr)`` in CSR form.
+    Lists are gathered in one pass into a buffer of ``capacity`` entries per
+    target (grown and redone if a target has more neighbours), then compacted.
     """
-    n = len(x_t)
-    count = np.zeros(n + 1, np.int64)
-    _count(x_t, l_t, x_s, l_s, cells.origin, cells.cell_size, cells.cmin, cells.shape,
-           cells.order, cells.start, exclude_self, count)
-    start = np.zeros(n + 1, np.int64)
-    np.cumsum(count[:n], out=start[1:])
-    nbr = np.empty(start[n], np.int64)
-    _fill(x_t, l_t, x_s, l_s, cells.origin, cells.cell_size, cells.cmin, cells.shape,
-          cells.order, cells.start, exclude_self, start, nbr)
-    return start, nbr
+
+    def __init__(self, capacity: int = 32):
+        self.capacity = capacity
+
+    def __call__(self, x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True):
+        """Neighbours of targets ``x_t`` among sources ``x_s``; returns ``(start, nbr)``.
+
+        With ``exclude_self`` the targets are the first ``len(x_t)`` sources and
+        a target is not its own neighbour.  Neighbours of target ``i`` are
+        ``nbr[start[i]:start[i + 1]]`` in canonical order.
+        """
+        n = len(x_t)
+        while True:
+            buf = np.empty(n * self.capacity, np.int64)
+            count = np.zeros(n, np.int64)
+            _gather(
+                x_t,
+                l_t,
+                x_s,
+                l_s,
+                cells.origin,
+                cells.cell_size,
+                cells.cmin,
+                cells.shape,
+                cells.order,
+                cells.start,
+                exclude_self,
+                self.capacity,
+                buf,
+                count,
+            )
+            most = int(count.max()) if n else 0
+            if most <= self.capacity:
+                break
+            self.capacity = int(most * 1.25) + 1
+        start = np.zeros(n + 1, np.int64)
+        np.cumsum(count, out=start[1:])
+        nbr = np.empty(start[n], np.int64)
+        _compact(buf, self.capacity, start, nbr)
+        return start, nbr
+
+
+def neighbour_list(x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True):
+    """One-off canonical neighbour list (see :class:`NeighbourSearch`)."""
+    return NeighbourSearch()(x_t, l_t, x_s, l_s, cells, exclude_self)
 
 
 @nb.njit(cache=True)
-def _visit(i, xi, li, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, out, pos):
+def _visit(
+    i, xi, li, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, out, pos, cap
+):
     """Visit the neighbours of one target in canonical order.
 
-    Counts them (``out`` empty) or writes them to ``out[pos:]``.  Returns the count.
+    Writes the first ``cap`` of them to ``out[pos:]``; returns how many there are.
     """
     dim = x_s.shape[1]
     k = 0
@@ -114,22 +148,38 @@ def _visit(i, xi, li, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_
                     r2 += dx * dx
                 rc = SUPPORT * 0.5 * (li + l_s[j])
                 if r2 < rc * rc:
-                    if out.shape[0] > 0:
+                    if k < cap:
                         out[pos + k] = j
                     k += 1
     return k
 
 
 @nb.njit(cache=True, parallel=True)
-def _count(x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, count):
-    empty = np.empty(0, np.int64)
+def _gather(
+    x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, cap, buf, count
+):
     for i in nb.prange(x_t.shape[0]):
-        count[i] = _visit(i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order,
-                          cstart, exclude_self, empty, 0)
+        count[i] = _visit(
+            i,
+            x_t[i],
+            l_t[i],
+            x_s,
+            l_s,
+            origin,
+            cs,
+            cmin,
+            shape,
+            order,
+            cstart,
+            exclude_self,
+            buf,
+            i * cap,
+            cap,
+        )
 
 
 @nb.njit(cache=True, parallel=True)
-def _fill(x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, start, nbr):
-    for i in nb.prange(x_t.shape[0]):
-        _visit(i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order, cstart,
-               exclude_self, nbr, start[i])
+def _compact(buf, cap, start, nbr):
+    for i in nb.prange(start.shape[0] - 1):
+        for k in range(start[i + 1] - start[i]):
+            nbr[start[i] + k] = buf[i * cap + k]

@@ -36,11 +36,13 @@ class Progress:
             bar = "#" * int(30 * frac)
             self.stream.write(
                 f"\r[{bar:<30}] t={t:9.4g}/{self.t_end:.4g} s  dt={dt:.3g} s  "
-                f"n={particles}  step {steps}  ETA {eta:6.1f} s ")
+                f"n={particles}  step {steps}  ETA {eta:6.1f} s "
+            )
         else:
             self.stream.write(
                 f"parsph: t={t:.6g}/{self.t_end:.6g} s ({100 * frac:5.1f} %) dt={dt:.4g} s "
-                f"particles={particles} steps={steps} wall={wall:.1f} s eta={eta:.1f} s\n")
+                f"particles={particles} steps={steps} wall={wall:.1f} s eta={eta:.1f} s\n"
+            )
         self.stream.flush()
 
     def close(self):

@@ -44,7 +44,7 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     scenes = registry()
     if ref in scenes:
         b = scenes[ref]
-        pset = {k[len("params."):]: v for k, v in overrides.items() if k.startswith("params.")}
+        pset = {k[len("params.") :]: v for k, v in overrides.items() if k.startswith("params.")}
         rest = {k: v for k, v in overrides.items() if not k.startswith("params.")}
         p = b.params(parse_overrides(pset))
         scene = scene_from_dict(b.scene_dict(p), overrides=rest)
@@ -58,8 +58,10 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
 
         close = difflib.get_close_matches(ref, list(scenes), n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
-        raise SceneError("SCENE", f"'{ref}' is neither a built-in scene nor a TOML file{hint}"
-                         " (see 'parsph list')")
+        raise SceneError(
+            "SCENE",
+            f"'{ref}' is neither a built-in scene nor a TOML file{hint} (see 'parsph list')",
+        )
     if not path.exists():
         raise SceneError("SCENE", f"scene file '{ref}' does not exist")
     scene = load_scene(path, overrides=overrides, base_dir=path.parent)
@@ -73,8 +75,14 @@ def _layers_out(sim: Simulation) -> dict:
     return {"water": lay}
 
 
-def run(resolved: Resolved, out_dir: Path, *, seam: Seam | None = None, progress: bool = True,
-        threads: int = 1) -> dict:
+def run(
+    resolved: Resolved,
+    out_dir: Path,
+    *,
+    seam: Seam | None = None,
+    progress: bool = True,
+    threads: int = 1,
+) -> dict:
     """Run ``resolved`` to its end time; returns the summary (also written to disk)."""
     from parsph.io import GaugeRecorder, VtkSeries, make_summary, write_summary
     from parsph.io.snapshots import write_snapshot_h5
@@ -90,8 +98,11 @@ def run(resolved: Resolved, out_dir: Path, *, seam: Seam | None = None, progress
         (out_dir / "snapshots").mkdir(exist_ok=True)
     out = scene.output
     gauges = [g.position for g in scene.gauges]
-    rec = GaugeRecorder([g.name for g in scene.gauges],
-                        ["eta", "h"] + ["u", "v"][: scene.dim]) if gauges else None
+    rec = (
+        GaugeRecorder([g.name for g in scene.gauges], ["eta", "h"] + ["u", "v"][: scene.dim])
+        if gauges
+        else None
+    )
     vtk = VtkSeries(out_dir) if (out.vtk and root) else None
     snap_index = 0
 
@@ -99,8 +110,13 @@ def run(resolved: Resolved, out_dir: Path, *, seam: Seam | None = None, progress
         nonlocal snap_index
         layers = _layers_out(sim)
         if root and out.hdf5:
-            write_snapshot_h5(out_dir / "snapshots" / f"snap_{snap_index:05d}.h5", t=sim.t,
-                              step=sim.steps, dim=sim.dim, layers=layers)
+            write_snapshot_h5(
+                out_dir / "snapshots" / f"snap_{snap_index:05d}.h5",
+                t=sim.t,
+                step=sim.steps,
+                dim=sim.dim,
+                layers=layers,
+            )
         if vtk is not None:
             lay = layers["water"]
             vtk.add(sim.t, "water", lay["x"], {k: lay[k] for k in ("v", "h", "eta", "gid")})
@@ -130,8 +146,14 @@ def run(resolved: Resolved, out_dir: Path, *, seam: Seam | None = None, progress
     except SimulationError as err:
         status, message = "failed", str(err)
         if root:
-            write_snapshot_h5(out_dir / "failure.h5", t=sim.t, step=sim.steps, dim=sim.dim,
-                              layers=_layers_out(sim), attrs={"message": message})
+            write_snapshot_h5(
+                out_dir / "failure.h5",
+                t=sim.t,
+                step=sim.steps,
+                dim=sim.dim,
+                layers=_layers_out(sim),
+                attrs={"message": message},
+            )
     finally:
         bar.close()
     wall = time.perf_counter() - wall0
@@ -141,9 +163,19 @@ def run(resolved: Resolved, out_dir: Path, *, seam: Seam | None = None, progress
         metrics = {"mass_rel_change": {"water": mass_rel_change(sim, state)}}
         refs = {}
     summary = make_summary(
-        scene=scene.name, version=__version__, ranks=seam.size, threads=threads,
-        particles={"water": int(seam.sum(sim.water.n))}, steps=sim.steps, t_end=sim.t,
-        wall_s=wall, status=status, metrics=metrics, references=refs, message=message)
+        scene=scene.name,
+        version=__version__,
+        ranks=seam.size,
+        threads=threads,
+        particles={"water": int(seam.sum(sim.water.n))},
+        steps=sim.steps,
+        t_end=sim.t,
+        wall_s=wall,
+        status=status,
+        metrics=metrics,
+        references=refs,
+        message=message,
+    )
     summary["dt_min"] = sim.dt_min if np.isfinite(sim.dt_min) else sim.dt
     summary["operators"] = list(sim.operators)
     if root:

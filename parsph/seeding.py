@@ -56,8 +56,7 @@ def region_depth(region: Region, p: np.ndarray, z: np.ndarray, base_dir=None) ->
     return np.maximum(_value(region.depth, p), 0.0)
 
 
-def seed_layer(name: str, spec, terrain, extent, dim: int, gid0: int = 0,
-               base_dir=None) -> Layer:
+def seed_layer(name: str, spec, terrain, extent, dim: int, gid0: int = 0, base_dir=None) -> Layer:
     """Particles of one layer from its scene spec (spacing, regions)."""
     p = lattice(extent, spec.spacing)
     z = terrain.elevation(p)

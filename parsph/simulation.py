@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from parsph.boundaries import Walls
-from parsph.kernels import SUPPORT, w
-from parsph.neighbours import build_cells, neighbour_list
+from parsph.kernels import SUPPORT, w_array
+from parsph.neighbours import NeighbourSearch, build_cells, neighbour_list
 from parsph.parallel import Seam, SerialSeam
 from parsph.physics import water
 from parsph.scene import Scene
@@ -72,8 +72,9 @@ class Simulation:
         self.origin = np.array([lo for lo, _ in self.extent], float)
         if scene.water is None:
             raise ValueError("this release simulates scenes with a water layer only")
-        self.water = seed_layer("water", scene.water, self.terrain, self.extent, self.dim,
-                                base_dir=base_dir)
+        self.water = seed_layer(
+            "water", scene.water, self.terrain, self.extent, self.dim, base_dir=base_dir
+        )
         self.walls = Walls(scene.walls, self.dim, self.extent)
         self.manning = scene.water.manning
         self.t = 0.0
@@ -82,6 +83,7 @@ class Simulation:
         self.dt_min = math.inf
         self.dt_cfl_first = None
         self.volume0 = self.seam.sum(float(self.water.V.sum()))
+        self.search = NeighbourSearch(16 if self.dim == 1 else 48)
         self.operators = self._assemble()
 
     # ------------------------------------------------------------------ assembly
@@ -89,7 +91,7 @@ class Simulation:
         ops = []
         if len(self.walls):
             ops.append("walls.ghosts")
-        ops += ["neighbours", "water.gradient_correction", "water.rates"]
+        ops += ["neighbours", "water.rates", "water.edge_drop"]
         if len(self.walls):
             ops.append("walls.reflect")
         if self.manning > 0.0:
@@ -103,31 +105,64 @@ class Simulation:
     def elevation(self, x: np.ndarray) -> np.ndarray:
         return self.terrain.elevation(x)
 
-    def work(self, x, v, h) -> Work:
-        """Owned particles plus ghosts, binned, with canonical neighbour lists."""
+    def gather_sources(self, x, v, h) -> dict[str, np.ndarray]:
+        """Owned particles followed by their ghosts, and the pair reach."""
         lay = self.water
         l = self.smoothing_length(lay.V, h)
         eta = h + self.elevation(x)
         own = {"gid": lay.gid, "x": x, "v": v, "h": h, "V": lay.V, "l": l, "eta": eta}
         l_max = self.seam.max(float(l.max()) if len(l) else 0.0)
         reach = SUPPORT * l_max
-        parts = [own]
-        if len(self.walls):
-            parts.append(self.walls.ghosts(own, reach))
-        allf = {k: np.concatenate([p[k] for p in parts]) if len(parts) > 1 else own[k]
-                for k in own}
+        if not len(self.walls):
+            return own, reach
+        ghosts = self.walls.ghosts(own, reach)
+        return {k: np.concatenate([own[k], ghosts[k]]) for k in own}, reach
+
+    def work(self, x, v, h) -> Work:
+        """Owned particles plus ghosts, binned, with canonical neighbour lists."""
+        allf, reach = self.gather_sources(x, v, h)
         cells = build_cells(allf["x"], allf["gid"], self.origin, max(reach, 1e-300))
-        start, nbr = neighbour_list(x, l, allf["x"], allf["l"], cells)
-        return Work(n_owned=lay.n, start=start, nbr=nbr, cells=cells, **allf)
+        n = self.water.n
+        start, nbr = self.search(x, allf["l"][:n], allf["x"], allf["l"], cells)
+        return Work(n_owned=n, start=start, nbr=nbr, cells=cells, **allf)
 
     def rates(self, x, v, h):
         """Accelerations and d(ln h)/dt of the water particles at state (x, v, h)."""
         wk = self.work(x, v, h)
         n = wk.n_owned
-        corr, deficit = water.gradient_correction(wk.x, wk.V, wk.h, wk.l, wk.start, wk.nbr, n)
+        accel, dlnh, deficit = water.water_rates(
+            wk.x,
+            wk.v,
+            wk.h,
+            wk.V,
+            wk.l,
+            wk.eta,
+            wk.start,
+            wk.nbr,
+            n,
+            self.num.alpha,
+            self.g,
+            self.num.depth_floor,
+        )
+        self._check_term(x, accel, "water momentum (surface gradient, viscosity)")
+        self._check_term(x, dlnh, "water continuity (d ln h/dt)")
         drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h, deficit, self.elevation)
-        return water.water_rates(wk.x, wk.v, wk.h, wk.V, wk.l, wk.eta, wk.start, wk.nbr, corr,
-                                 deficit, drop, n, self.num.alpha, self.g, self.num.depth_floor)
+        accel -= self.g * drop[:, None] * deficit
+        self._check_term(x, accel, "water edge term (free-surface drop at a front)")
+        return accel, dlnh
+
+    def _check_term(self, x, values, term: str) -> None:
+        ok = np.isfinite(values)
+        if ok.ndim > 1:
+            ok = ok.all(axis=1)
+        if not ok.all():
+            i = int(np.argmin(ok))
+            gid = int(self.water.gid[i])
+            raise SimulationError(
+                f"non-finite {term} at t={self.t:.6g} s for water particle gid={gid} "
+                f"at x={np.asarray(x[i]).tolist()}",
+                {"gid": gid, "term": term},
+            )
 
     def cfl_dt(self) -> float:
         """:math:`\\Delta t = C \\min_i l_i / (c_i + |v_i|)`, global over ranks."""
@@ -168,7 +203,7 @@ class Simulation:
         if self.manning > 0.0:
             water.manning_implicit(v1, h1, self.manning, dt, self.g, self.num.depth_floor)
 
-        self._check(x1, v1, h1, a, dlnh, dt, dt_cfl)
+        self._check(x1, v1, h1, dt_cfl)
         lay.x, lay.v, lay.h = x1, v1, h1
         self.t += dt
         self.steps += 1
@@ -177,25 +212,24 @@ class Simulation:
             self.dt_min = min(self.dt_min, dt)
         return dt
 
-    def _check(self, x, v, h, a, dlnh, dt, dt_cfl) -> None:
-        bad = ~(np.isfinite(h) & np.all(np.isfinite(v), axis=1) & np.all(np.isfinite(x), axis=1))
-        if bad.any():
-            i = int(np.argmax(bad))
-            term = "acceleration" if not np.all(np.isfinite(a[i])) else (
-                "continuity (d ln h/dt)" if not np.isfinite(dlnh[i]) else "update")
-            raise SimulationError(
-                f"non-finite state at t={self.t:.6g} s for water particle gid="
-                f"{int(self.water.gid[i])} at x={self.water.x[i].tolist()} (term: {term})",
-                {"gid": int(self.water.gid[i]), "term": term})
+    def _check(self, x, v, h, dt_cfl) -> None:
+        """Stop at once on a non-finite state, a non-positive depth or a step collapse."""
+        self._check_term(x, x, "position update")
+        self._check_term(x, v, "velocity update")
+        self._check_term(x, h, "depth update")
         if np.any(h <= 0.0):
             i = int(np.argmax(h <= 0.0))
             raise SimulationError(
                 f"non-positive depth at t={self.t:.6g} s for water particle gid="
-                f"{int(self.water.gid[i])}", {"gid": int(self.water.gid[i]), "term": "depth"})
+                f"{int(self.water.gid[i])}",
+                {"gid": int(self.water.gid[i]), "term": "depth"},
+            )
         if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:
             raise SimulationError(
                 f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
-                f" at t={self.t:.6g} s", {"term": "dt"})
+                f" at t={self.t:.6g} s",
+                {"term": "dt"},
+            )
 
     # ------------------------------------------------------------------ diagnostics
     def volume(self) -> float:
@@ -213,17 +247,19 @@ class Simulation:
         out = np.full((len(pts), nq), np.nan)
         if lay.n == 0 or len(pts) == 0:
             return out
-        wk = self.work(lay.x, lay.v, lay.h)
-        lt = np.full(len(pts), float(wk.l.max()))
-        start, nbr = neighbour_list(pts, lt, wk.x, wk.l, wk.cells, exclude_self=False)
+        src, reach = self.gather_sources(lay.x, lay.v, lay.h)
+        cells = build_cells(src["x"], src["gid"], self.origin, max(reach, 1e-300))
+        lt = np.full(len(pts), float(src["l"].max()))
+        start, nbr = neighbour_list(pts, lt, src["x"], src["l"], cells, exclude_self=False)
+        wk = Work(n_owned=lay.n, start=start, nbr=nbr, cells=cells, **src)
         vals = np.column_stack([wk.eta, wk.h, wk.v])
         area = wk.V / wk.h
         for g in range(len(pts)):
-            js = nbr[start[g]:start[g + 1]]
+            js = nbr[start[g] : start[g + 1]]
             if len(js) == 0:
                 continue
             r = np.sqrt(np.sum((wk.x[js] - pts[g]) ** 2, axis=1))
-            wts = np.array([w(rr, ll, self.dim) for rr, ll in zip(r, wk.l[js])]) * area[js]
+            wts = w_array(r, wk.l[js], self.dim) * area[js]
             if wts.sum() > 0:
                 out[g] = wts @ vals[js] / wts.sum()
         return out

@@ -117,8 +117,15 @@ class MpiSeam(Seam):
         self.comm.Abort(code)
 
 
-_MPI_ENV = ("PMI_RANK", "PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "SLURM_PROCID",
-            "MPI_LOCALNRANKS", "HYDI_CONTROL_FD")
+_MPI_ENV = (
+    "PMI_RANK",
+    "PMI_SIZE",
+    "OMPI_COMM_WORLD_SIZE",
+    "PMIX_RANK",
+    "SLURM_PROCID",
+    "MPI_LOCALNRANKS",
+    "HYDI_CONTROL_FD",
+)
 
 
 def launched_by_mpi() -> bool:

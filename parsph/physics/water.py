@@ -55,119 +55,104 @@ G = 9.81
 
 
 @nb.njit(cache=True)
-def _grad_w(xi, xj, li, lj, dim, out):
-    """Kernel gradient :math:`\\nabla_i W(x_i - x_j, \\bar l_{ij})` into ``out``; returns r."""
-    r2 = 0.0
-    for d in range(dim):
-        out[d] = xi[d] - xj[d]
-        r2 += out[d] * out[d]
-    r = math.sqrt(r2)
-    if r == 0.0:
-        for d in range(dim):
-            out[d] = 0.0
-        return 0.0
-    f = dwdr(r, 0.5 * (li + lj), dim) / r
-    for d in range(dim):
-        out[d] *= f
-    return r
+def correction_tensor(m00, m01, m10, m11, dim):
+    """:math:`C = M^{-T}`, or a scalar normalisation where M is ill-conditioned.
+
+    M is ill-conditioned for an isolated particle or a line of neighbours at a
+    2D front; then :math:`C = I / \\max(\\mathrm{tr} M / d, \\cdot)`.
+    """
+    if dim == 1:
+        c = 1.0 / m00 if m00 > 0.05 else 1.0
+        return c, 0.0, 0.0, 0.0
+    det = m00 * m11 - m01 * m10
+    tr = 0.5 * (m00 + m11)
+    if tr > 0.05 and det > 0.1 * tr * tr:
+        return m11 / det, -m01 / det, -m10 / det, m00 / det
+    c = 1.0 / tr if tr > 0.05 else 1.0
+    return c, 0.0, 0.0, c
 
 
 @nb.njit(cache=True, parallel=True)
-def gradient_correction(x, V, h, l, start, nbr, n_target):
-    """Correction tensors and kernel deficits of the targets.
+def water_rates(x, v, h, V, l, eta, start, nbr, n_target, alpha, g, depth_floor):
+    """Rates of the water particles ``0..n_target-1`` (one gather loop over neighbours).
+
+    Accumulates, over the neighbours j of i in canonical order, with
+    :math:`A_j = V_j/h_j` and :math:`\\nabla_i W_{ij}` at :math:`\\bar l_{ij}`:
 
     .. math::
 
-        C_i = M_i^{-T}, \\quad M_i = \\sum_j A_j (x_j - x_i)\\otimes\\nabla_i W_{ij},
-        \\qquad D_i = \\sum_j A_j \\nabla_i W_{ij}.
+        M_i = \\sum_j A_j (x_j - x_i) \\otimes \\nabla_i W_{ij}, \\quad
+        D_i = \\sum_j A_j \\nabla_i W_{ij}, \\quad
+        E_i = \\sum_j A_j (\\eta_j - \\eta_i) \\nabla_i W_{ij}, \\quad
+        G_i = \\sum_j A_j (v_j - v_i) \\otimes \\nabla_i W_{ij},
 
-    :math:`D_i` vanishes inside a regular particle distribution and points
-    inwards at a free edge, where it equals :math:`-\\int_{dry} \\nabla W`.
-    Falls back to a scalar normalisation where :math:`M_i` is ill-conditioned
-    (an isolated particle or a line of neighbours at a 2D front).
-    """
-    dim = x.shape[1]
-    corr = np.zeros((n_target, dim, dim))
-    deficit = np.zeros((n_target, dim))
-    for i in nb.prange(n_target):
-        gw = np.empty(dim)
-        m = np.zeros((dim, dim))
-        for k in range(start[i], start[i + 1]):
-            j = nbr[k]
-            _grad_w(x[i], x[j], l[i], l[j], dim, gw)
-            aj = V[j] / h[j]
-            for a in range(dim):
-                deficit[i, a] += aj * gw[a]
-                for b in range(dim):
-                    m[a, b] += aj * (x[j, a] - x[i, a]) * gw[b]
-        if dim == 1:
-            corr[i, 0, 0] = 1.0 / m[0, 0] if m[0, 0] > 0.05 else 1.0
-        else:
-            det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-            tr = 0.5 * (m[0, 0] + m[1, 1])
-            if tr > 0.05 and det > 0.1 * tr * tr:
-                # C = (M^T)^{-1}
-                corr[i, 0, 0] = m[1, 1] / det
-                corr[i, 1, 1] = m[0, 0] / det
-                corr[i, 0, 1] = -m[0, 1] / det
-                corr[i, 1, 0] = -m[1, 0] / det
-            else:
-                s = 1.0 / tr if tr > 0.05 else 1.0
-                corr[i, 0, 0] = s
-                corr[i, 1, 1] = s
-    return corr, deficit
+    and returns, with :math:`C_i = M_i^{-T}` (:func:`correction_tensor`),
 
-
-@nb.njit(cache=True, parallel=True)
-def water_rates(x, v, h, V, l, eta, start, nbr, corr, deficit, edge_drop, n_target, alpha, g,
-                depth_floor):
-    """Accelerations and :math:`d\\ln h/dt` of the water particles ``0..n_target-1``.
-
-    Returns ``(accel (n, dim), dlnh (n,))`` with accel :math:`= -g\\nabla\\eta + a_{AV}`
-    and :math:`d\\ln h/dt = -\\nabla\\cdot v`, both with the corrected gradient.
-
-    At a free edge the part of the kernel that lies on dry ground adds
-    :math:`(\\eta_i - \\eta^*_i) D_i` to :math:`\\nabla\\eta_i`, with ``edge_drop``
-    :math:`= \\eta_i - \\eta^*_i \\ge 0` the drop of the free surface across the
-    edge (see :func:`edge_drop`).  It is zero at a shoreline at rest.
+    * ``accel`` :math:`= -g\\, C_i E_i + a^{AV}_i` (the edge term is added by
+      the caller, see :func:`edge_drop`),
+    * ``dlnh`` :math:`= -\\nabla\\cdot v_i = -\\sum_{ab} G_{i,ab} C_{i,ab}`,
+    * ``deficit`` :math:`D_i`: zero inside a regular distribution, pointing
+      inwards at a free edge, where it equals :math:`-\\int_{dry}\\nabla W`.
     """
     dim = x.shape[1]
     accel = np.zeros((n_target, dim))
     dlnh = np.zeros(n_target)
+    deficit = np.zeros((n_target, dim))
     for i in nb.prange(n_target):
-        gw = np.empty(dim)
-        geta = np.zeros(dim)
-        av = np.zeros(dim)
-        gv = np.zeros((dim, dim))
+        m00 = m01 = m10 = m11 = 0.0
+        d0 = d1 = e0 = e1 = 0.0
+        g00 = g01 = g10 = g11 = 0.0
+        av0 = av1 = 0.0
         ci = math.sqrt(g * max(h[i], depth_floor))
+        xi0 = x[i, 0]
+        xi1 = x[i, 1] if dim == 2 else 0.0
+        vi0 = v[i, 0]
+        vi1 = v[i, 1] if dim == 2 else 0.0
         for k in range(start[i], start[i + 1]):
             j = nbr[k]
-            r = _grad_w(x[i], x[j], l[i], l[j], dim, gw)
+            r0 = xi0 - x[j, 0]
+            r1 = xi1 - x[j, 1] if dim == 2 else 0.0
+            r = math.sqrt(r0 * r0 + r1 * r1)
+            if r == 0.0:
+                continue
+            lb = 0.5 * (l[i] + l[j])
+            f = dwdr(r, lb, dim) / r
+            gw0 = f * r0
+            gw1 = f * r1
             aj = V[j] / h[j]
-            deta = eta[j] - eta[i]
-            vx = 0.0
-            for a in range(dim):
-                geta[a] += aj * deta * gw[a]
-                for b in range(dim):
-                    gv[a, b] += aj * (v[j, a] - v[i, a]) * gw[b]
-                vx += (v[i, a] - v[j, a]) * (x[i, a] - x[j, a])
+            # moments of the kernel gradient (x_j - x_i = -r)
+            m00 -= aj * r0 * gw0
+            m01 -= aj * r0 * gw1
+            m10 -= aj * r1 * gw0
+            m11 -= aj * r1 * gw1
+            d0 += aj * gw0
+            d1 += aj * gw1
+            # free-surface and velocity differences
+            de = aj * (eta[j] - eta[i])
+            e0 += de * gw0
+            e1 += de * gw1
+            dv0 = v[j, 0] - vi0
+            dv1 = v[j, 1] - vi1 if dim == 2 else 0.0
+            g00 += aj * dv0 * gw0
+            g01 += aj * dv0 * gw1
+            g10 += aj * dv1 * gw0
+            g11 += aj * dv1 * gw1
+            # artificial viscosity, approaching pairs only: v_ij . x_ij = -dv . r
+            vx = -(dv0 * r0 + dv1 * r1)
             if vx < 0.0:
-                lb = 0.5 * (l[i] + l[j])
                 mu = lb * vx / (r * r + 0.01 * lb * lb)
                 cb = 0.5 * (ci + math.sqrt(g * max(h[j], depth_floor)))
-                hb = 0.5 * (h[i] + h[j])
-                pi = -alpha * cb * mu / hb
-                for a in range(dim):
-                    av[a] -= V[j] * pi * gw[a]
-        div = 0.0
-        for a in range(dim):
-            s = 0.0
-            for b in range(dim):
-                s += corr[i, a, b] * geta[b]
-                div += gv[a, b] * corr[i, a, b]
-            accel[i, a] = -g * (s + edge_drop[i] * deficit[i, a]) + av[a]
-        dlnh[i] = -div
-    return accel, dlnh
+                pi = -alpha * cb * mu / (0.5 * (h[i] + h[j]))
+                av0 -= V[j] * pi * gw0
+                av1 -= V[j] * pi * gw1
+        c00, c01, c10, c11 = correction_tensor(m00, m01, m10, m11, dim)
+        accel[i, 0] = -g * (c00 * e0 + c01 * e1) + av0
+        deficit[i, 0] = d0
+        if dim == 2:
+            accel[i, 1] = -g * (c10 * e0 + c11 * e1) + av1
+            deficit[i, 1] = d1
+        dlnh[i] = -(g00 * c00 + g01 * c01 + g10 * c10 + g11 * c11)
+    return accel, dlnh, deficit
 
 
 @nb.njit(cache=True)
@@ -191,8 +176,9 @@ def manning_implicit(v, h, n_manning, dt, g, depth_floor):
             v[i, a] *= f
 
 
-def smoothing_length(V: np.ndarray, h: np.ndarray, factor: float, dim: int,
-                     depth_floor: float) -> np.ndarray:
+def smoothing_length(
+    V: np.ndarray, h: np.ndarray, factor: float, dim: int, depth_floor: float
+) -> np.ndarray:
     """Smoothing length :math:`l_i = k (V_i / h_i)^{1/d}` (Rodriguez-Paz & Bonet 2005)."""
     return factor * (V / np.maximum(h, depth_floor)) ** (1.0 / dim)
 
@@ -202,8 +188,15 @@ def wave_speed(h: np.ndarray, g: float = G) -> np.ndarray:
     return np.sqrt(g * np.maximum(h, 0.0))
 
 
-def edge_drop(x: np.ndarray, l: np.ndarray, eta: np.ndarray, h: np.ndarray,
-              deficit: np.ndarray, elevation, reach: float = 2.0) -> np.ndarray:
+def edge_drop(
+    x: np.ndarray,
+    l: np.ndarray,
+    eta: np.ndarray,
+    h: np.ndarray,
+    deficit: np.ndarray,
+    elevation,
+    reach: float = 2.0,
+) -> np.ndarray:
     """Drop of the free surface across a free edge, :math:`\\eta_i - \\eta^*_i \\ge 0`.
 
     The dry side of particle i is taken at one kernel support outwards,

@@ -31,8 +31,11 @@ class BuiltinScene:
 
                 close = difflib.get_close_matches(k, list(p), n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
-                raise SceneError(f"params.{k}", f"unknown parameter of scene '{self.name}'"
-                                 f"{hint}; known: {', '.join(sorted(p))}")
+                raise SceneError(
+                    f"params.{k}",
+                    f"unknown parameter of scene '{self.name}'"
+                    f"{hint}; known: {', '.join(sorted(p))}",
+                )
             p[k] = type(p[k])(v) if isinstance(p[k], float) and isinstance(v, int) else v
         return p
 
@@ -50,7 +53,8 @@ class BuiltinScene:
     def metrics(self, sim, state: dict[str, Any]) -> tuple[dict, dict]:
         """``(metrics, references)`` at the end of the run."""
         return {"mass_rel_change": {"water": mass_rel_change(sim, state)}}, {
-            "mass_rel_change": {"max": 1e-12}}
+            "mass_rel_change": {"max": 1e-12}
+        }
 
     def plot(self, sim, out_dir) -> list:
         """PNG plots of the final state; default: a profile (1D) or a depth map (2D)."""
@@ -62,13 +66,24 @@ class BuiltinScene:
             zt = sim.elevation(xt[:, None])
             o = np.argsort(lay.x[:, 0])
             z = sim.elevation(lay.x[o])
-            path = plot_profile_1d(out_dir / "profile.png", x_terrain=xt, z_terrain=zt,
-                                   layers={"water": (lay.x[o, 0], z, z + lay.h[o])},
-                                   exact=self.exact_profile(sim), title=self.name, t=sim.t)
+            path = plot_profile_1d(
+                out_dir / "profile.png",
+                x_terrain=xt,
+                z_terrain=zt,
+                layers={"water": (lay.x[o, 0], z, z + lay.h[o])},
+                exact=self.exact_profile(sim),
+                title=self.name,
+                t=sim.t,
+            )
         else:
-            path = plot_map_2d(out_dir / "map.png", x=lay.x[:, 0], y=lay.x[:, 1],
-                               values=lay.h, label="water depth h (m)",
-                               title=f"{self.name}, t = {sim.t:.3g} s")
+            path = plot_map_2d(
+                out_dir / "map.png",
+                x=lay.x[:, 0],
+                y=lay.x[:, 1],
+                values=lay.h,
+                label="water depth h (m)",
+                title=f"{self.name}, t = {sim.t:.3g} s",
+            )
         return [path]
 
     def exact_profile(self, sim):
@@ -89,6 +104,10 @@ def registry() -> dict[str, BuiltinScene]:
     """All built-in scenes by name, in ``parsph list`` order."""
     from parsph.scenes import dam_break, lake_at_rest, thacker
 
-    scenes = [lake_at_rest.LakeAtRest(), dam_break.DamBreakDry(), dam_break.DamBreakWet(),
-              thacker.Thacker()]
+    scenes = [
+        lake_at_rest.LakeAtRest(),
+        dam_break.DamBreakDry(),
+        dam_break.DamBreakWet(),
+        thacker.Thacker(),
+    ]
     return {s.name: s for s in scenes}

@@ -37,8 +37,10 @@ class LakeAtRest(BuiltinScene):
             walls = [{"points": [[0.0]]}, {"points": [[25.0]]}]
             spacing = p["spacing"]
         else:
-            terrain = {"extent": [[0.0, 25.0], [0.0, 5.0]],
-                       "expr": "max(0, 0.2 - 0.05*((x-10)**2 + (y-2.5)**2))"}
+            terrain = {
+                "extent": [[0.0, 25.0], [0.0, 5.0]],
+                "expr": "max(0, 0.2 - 0.05*((x-10)**2 + (y-2.5)**2))",
+            }
             walls = [{"points": [[0.0, 0.0], [25.0, 0.0], [25.0, 5.0], [0.0, 5.0], [0.0, 0.0]]}]
             spacing = p["spacing_2d"]
         return {
@@ -63,8 +65,14 @@ class LakeAtRest(BuiltinScene):
         state["max_dev"] = max(state["max_dev"], sim.seam.max(dev))
 
     def metrics(self, sim, state):
-        m = {"max_speed": state["max_speed"], "max_surface_deviation": state["max_dev"],
-             "mass_rel_change": {"water": mass_rel_change(sim, state)}}
-        ref = {"max_speed": {"max": 1e-3}, "max_surface_deviation": {"max": 1e-3},
-               "mass_rel_change": {"max": 1e-12}}
+        m = {
+            "max_speed": state["max_speed"],
+            "max_surface_deviation": state["max_dev"],
+            "mass_rel_change": {"water": mass_rel_change(sim, state)},
+        }
+        ref = {
+            "max_speed": {"max": 1e-3},
+            "max_surface_deviation": {"max": 1e-3},
+            "mass_rel_change": {"max": 1e-12},
+        }
         return m, ref

@@ -36,12 +36,22 @@ class Thacker(BuiltinScene):
         bed = f"-{H0}*(1 - ((x-2)**2 + (y-2)**2)/{A}**2)"
         surf0 = f"{ETA * H0 / A**2}*(2*(x-2) - {ETA})"
         return {
-            "scene": {"name": self.name, "dim": 2,
-                      "t_end": p["periods"] * exact.thacker_period(A, H0)},
+            "scene": {
+                "name": self.name,
+                "dim": 2,
+                "t_end": p["periods"] * exact.thacker_period(A, H0),
+            },
             "terrain": {"extent": [[0.0, 4.0], [0.0, 4.0]], "expr": bed},
-            "water": {"spacing": p["spacing"], "regions": [
-                {"kind": "all", "depth": f"max(0, {surf0} - ({bed}))",
-                 "velocity": [0.0, float(ETA * om)]}]},
+            "water": {
+                "spacing": p["spacing"],
+                "regions": [
+                    {
+                        "kind": "all",
+                        "depth": f"max(0, {surf0} - ({bed}))",
+                        "velocity": [0.0, float(ETA * om)],
+                    }
+                ],
+            },
             "gauges": [{"name": "centre", "position": [2.0, 2.0]}],
         }
 
@@ -51,6 +61,5 @@ class Thacker(BuiltinScene):
         area = lay.V / lay.h
         eta = lay.h + sim.elevation(lay.x)
         err = l1_rel(area, eta, surf, he)
-        m = {"l1_surface_error_rel": err,
-             "mass_rel_change": {"water": mass_rel_change(sim, state)}}
+        m = {"l1_surface_error_rel": err, "mass_rel_change": {"water": mass_rel_change(sim, state)}}
         return m, {"l1_surface_error_rel": {"max": 0.05}, "mass_rel_change": {"max": 1e-12}}

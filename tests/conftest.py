@@ -1,0 +1,28 @@
+"""Shared test helpers: run a built-in scene in-process at a chosen resolution."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from parsph.run import resolve
+from parsph.simulation import Simulation
+
+
+def simulate(name: str, **sets):
+    """Run built-in scene ``name`` with ``--set`` style overrides; returns (sim, metrics)."""
+    r = resolve(
+        name, {k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in sets.items()}
+    )
+    sim = Simulation(r.scene)
+    state = r.builtin.start(sim)
+    while sim.t < r.scene.t_end:
+        sim.step(r.scene.t_end)
+        r.builtin.on_step(sim, state)
+    metrics, refs = r.builtin.metrics(sim, state)
+    return sim, metrics, refs
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

@@ -1,0 +1,143 @@
+"""Command line: list, run, summary.json, clear errors for bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from parsph.cli import main
+
+SUMMARY_KEYS = {
+    "scene",
+    "version",
+    "ranks",
+    "threads",
+    "particles",
+    "steps",
+    "t_end",
+    "wall_s",
+    "particle_steps_per_s",
+    "status",
+    "metrics",
+    "references",
+}
+
+
+def test_list(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("lake-at-rest", "dam-break-dry", "dam-break-wet", "thacker"):
+        assert name in out
+
+
+def test_run_builtin_writes_summary_and_outputs(tmp_path):
+    out = tmp_path / "run"
+    code = main(
+        [
+            "run",
+            "dam-break-dry",
+            "--out",
+            str(out),
+            "--quiet",
+            "--set",
+            "water.spacing=0.1",
+            "--set",
+            "scene.t_end=0.5",
+            "--set",
+            "output.every=0.25",
+            "--set",
+            "output.vtk=true",
+        ]
+    )
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(s)
+    assert s["status"] == "completed" and s["scene"] == "dam-break-dry"
+    assert s["t_end"] == pytest.approx(0.5)
+    assert s["particles"] == {"water": 100}
+    assert s["metrics"]["mass_rel_change"]["water"] == 0.0
+    assert s["references"]["l1_depth_error_rel"]["max"] == 0.03
+    assert (out / "gauges.csv").exists() and (out / "profile.png").stat().st_size > 0
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == [
+        "snap_00000.h5",
+        "snap_00001.h5",
+        "snap_00002.h5",
+    ]
+    assert (out / "particles_water.pvd").exists()
+
+
+def _scene_file(tmp_path, body):
+    p = tmp_path / "scene.toml"
+    p.write_text(body)
+    return p
+
+
+GOOD = """
+[scene]
+name = "small-lake"
+dim = 1
+t_end = 0.5
+[terrain]
+extent = [[0.0, 5.0]]
+expr = "0.1*x"
+[water]
+spacing = 0.1
+[[water.regions]]
+kind = "all"
+level = 0.3
+[[walls]]
+points = [[0.0]]
+[[gauges]]
+name = "mid"
+position = [1.0]
+"""
+
+
+def test_run_toml_file(tmp_path):
+    scene = _scene_file(tmp_path, GOOD)
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["scene"] == "small-lake" and s["status"] == "completed"
+
+
+@pytest.mark.parametrize(
+    "bad, field",
+    [
+        (GOOD.replace("spacing = 0.1", "spacing = 0.1\ncolour = 3"), "water.colour"),
+        (GOOD.replace("t_end = 0.5", "t_end = 0.0"), "scene.t_end"),
+        (GOOD.replace("t_end = 0.5", "t_end = 'soon'"), "scene.t_end"),
+        (GOOD.replace("level = 0.3", "depth = -1.0"), "water.regions[0].depth"),
+        (GOOD.replace('expr = "0.1*x"', "expr = \"__import__('os')\""), "terrain.expr"),
+        (GOOD.replace('expr = "0.1*x"', 'dem = "missing.asc"'), "terrain"),
+    ],
+)
+def test_bad_input_clear_error_and_nothing_written(tmp_path, capsys, bad, field):
+    scene = _scene_file(tmp_path, bad)
+    out = tmp_path / "existing"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and field in err
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_unknown_scene_and_override(capsys):
+    assert main(["run", "dam-brake-dry", "--quiet"]) == 2
+    assert "did you mean 'dam-break-dry'" in capsys.readouterr().err
+    assert main(["run", "lake-at-rest", "--set", "params.emergd=true", "--quiet"]) == 2
+    assert "params.emergd" in capsys.readouterr().err
+
+
+def test_console_script_runs():
+    r = subprocess.run(
+        [sys.executable, "-m", "parsph.cli", "list"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=Path(__file__).parent,
+    )
+    assert "thacker" in r.stdout

@@ -1,0 +1,59 @@
+"""The parallel seam: serial implementation, and MPI reductions under mpiexec -n 2."""
+
+import numpy as np
+import pytest
+
+from parsph.parallel import SerialSeam, make_seam
+
+
+def test_serial_seam_without_mpi():
+    s = SerialSeam()
+    assert (s.rank, s.size, s.is_root) == (0, 1, True)
+    assert s.min(3.0) == 3.0 and s.sum(2.5) == 2.5
+    assert np.array_equal(s.gather(np.arange(3)), np.arange(3))
+
+
+def test_make_seam_is_serial_outside_a_launcher(monkeypatch):
+    for k in (
+        "PMI_RANK",
+        "PMI_SIZE",
+        "OMPI_COMM_WORLD_SIZE",
+        "PMIX_RANK",
+        "SLURM_PROCID",
+        "MPI_LOCALNRANKS",
+        "HYDI_CONTROL_FD",
+    ):
+        monkeypatch.delenv(k, raising=False)
+    assert isinstance(make_seam(), SerialSeam)
+
+
+@pytest.mark.mpi(min_size=2)
+def test_mpi_reductions_and_global_dt():
+    from parsph.parallel.seam import MpiSeam
+
+    seam = MpiSeam()
+    r, n = seam.rank, seam.size
+    # one global dt: the minimum over all ranks
+    assert seam.min(0.1 + r) == 0.1
+    assert seam.max(float(r)) == n - 1
+    assert seam.sum(float(r + 1)) == n * (n + 1) / 2
+    g = seam.gather(np.full((r + 1, 2), r, dtype=np.float64))
+    if r == 0:
+        expect = np.concatenate([np.full((k + 1, 2), k, float) for k in range(n)])
+        assert np.array_equal(g, expect)
+    else:
+        assert g is None
+    assert seam.bcast({"t": 1.5} if r == 0 else None) == {"t": 1.5}
+
+
+@pytest.mark.mpi(min_size=2)
+def test_cli_under_mpi_refuses_clearly(tmp_path, capsys):
+    from mpi4py import MPI
+
+    from parsph.cli import main
+
+    comm = MPI.COMM_WORLD
+    out = comm.bcast(str(tmp_path) if comm.rank == 0 else None)
+    assert main(["run", "dam-break-dry", "--quiet", "--out", out + "/run"]) == 2
+    if comm.rank == 0:
+        assert "domain decomposition" in capsys.readouterr().err
