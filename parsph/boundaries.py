@@ -11,7 +11,7 @@ particle that still crosses a wall during a step is reflected specularly.
 Side convention: in 1D the fluid is on the side of the wall where the middle
 of the terrain extent lies; in 2D the fluid is on the left of each segment's
 direction (a counter-clockwise polygon holds the fluid inside).
-Corners are handled by the two segments' independent mirrors.
+At a corner, images of images across the other wall fill the diagonal region.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-GHOST_STRIDE = np.int64(1) << np.int64(40)  # ghost gid = gid + (wall + 1) * stride
+GHOST_STRIDE = np.int64(1) << np.int64(36)  # ghost gid = gid + code(walls) * stride
 
 
 @dataclass
@@ -63,21 +63,39 @@ class Walls:
             mask &= (s > -reach) & (s < seg.length + reach)
         return mask, dist
 
+    def _mirror(self, w: int, g: dict[str, np.ndarray], dist: np.ndarray) -> dict:
+        seg = self.segments[w]
+        g["x"] = g["x"] - 2.0 * dist[:, None] * seg.n
+        g["v"] = g["v"] - 2.0 * (g["v"] @ seg.n)[:, None] * seg.n
+        return g
+
     def ghosts(self, fields: dict[str, np.ndarray], reach: float) -> dict[str, np.ndarray]:
         """Mirror images of particles within ``reach`` of a wall.
 
         ``fields`` holds at least gid, x and v; all other fields are copied.
+        Images of images across a second wall fill the corners (in 2D).
+        Ghost ids encode (source gid, walls): unique and the same on every rank.
         """
+        nseg = len(self.segments)
         parts = []
-        for w, seg in enumerate(self.segments):
+        for a, seg in enumerate(self.segments):
             mask, dist = self._near(seg, fields["x"], reach)
             if not mask.any():
                 continue
-            g = {k: a[mask].copy() for k, a in fields.items()}
-            g["x"] = g["x"] - 2.0 * dist[mask, None] * seg.n
-            g["v"] = g["v"] - 2.0 * (g["v"] @ seg.n)[:, None] * seg.n
-            g["gid"] = g["gid"] + (w + 1) * GHOST_STRIDE
+            g = self._mirror(a, {k: v[mask].copy() for k, v in fields.items()}, dist[mask])
+            g["gid"] = g["gid"] + (a + 1) * GHOST_STRIDE
             parts.append(g)
+            if self.dim == 1:
+                continue
+            for b, other in enumerate(self.segments):
+                if b <= a:  # each corner image once: across the lower-numbered wall first
+                    continue
+                m2, d2 = self._near(other, g["x"], reach)
+                if not m2.any():
+                    continue
+                g2 = self._mirror(b, {k: v[m2].copy() for k, v in g.items()}, d2[m2])
+                g2["gid"] = g2["gid"] + (b + 1) * (nseg + 1) * GHOST_STRIDE
+                parts.append(g2)
         if not parts:
             return {k: a[:0] for k, a in fields.items()}
         return {k: np.concatenate([p[k] for p in parts]) for k in fields}

@@ -105,6 +105,12 @@ class Simulation:
     def elevation(self, x: np.ndarray) -> np.ndarray:
         return self.terrain.elevation(x)
 
+    def elevation_clamped(self, x: np.ndarray) -> np.ndarray:
+        """Terrain elevation at ``x`` moved into the terrain extent (for look-ups past an edge)."""
+        lo = np.array([a for a, _ in self.extent])
+        hi = np.array([b for _, b in self.extent])
+        return self.terrain.elevation(np.clip(x, lo, hi))
+
     def gather_sources(self, x, v, h) -> dict[str, np.ndarray]:
         """Owned particles followed by their ghosts, and the pair reach."""
         lay = self.water
@@ -146,7 +152,7 @@ class Simulation:
         )
         self._check_term(x, accel, "water momentum (surface gradient, viscosity)")
         self._check_term(x, dlnh, "water continuity (d ln h/dt)")
-        drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h, deficit, self.elevation)
+        drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h, deficit, self.elevation_clamped)
         accel -= self.g * drop[:, None] * deficit
         self._check_term(x, accel, "water edge term (free-surface drop at a front)")
         return accel, dlnh

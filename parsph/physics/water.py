@@ -52,6 +52,7 @@ import numpy as np
 from parsph.kernels import dwdr
 
 G = 9.81
+M_MIN = 0.5  # smallest kernel moment corrected for: at most a twofold gradient amplification
 
 
 @nb.njit(cache=True)
@@ -59,16 +60,17 @@ def correction_tensor(m00, m01, m10, m11, dim):
     """:math:`C = M^{-T}`, or a scalar normalisation where M is ill-conditioned.
 
     M is ill-conditioned for an isolated particle or a line of neighbours at a
-    2D front; then :math:`C = I / \\max(\\mathrm{tr} M / d, \\cdot)`.
+    2D front; then :math:`C = I / \\max(\\mathrm{tr} M / d, 1/2)`: a sparse
+    neighbourhood is never amplified more than twofold, which keeps isolated
+    particles at a thin edge from being compressed by noise.
     """
     if dim == 1:
-        c = 1.0 / m00 if m00 > 0.05 else 1.0
-        return c, 0.0, 0.0, 0.0
+        return 1.0 / max(m00, M_MIN), 0.0, 0.0, 0.0
     det = m00 * m11 - m01 * m10
     tr = 0.5 * (m00 + m11)
-    if tr > 0.05 and det > 0.1 * tr * tr:
+    if tr > M_MIN and det > 0.25 * tr * tr:
         return m11 / det, -m01 / det, -m10 / det, m00 / det
-    c = 1.0 / tr if tr > 0.05 else 1.0
+    c = 1.0 / max(tr, M_MIN)
     return c, 0.0, 0.0, c
 
 

@@ -1,0 +1,233 @@
+"""Error against run time for the validation scenes, at several resolutions.
+
+What it measures
+----------------
+For each validation scene and at least four particle spacings, the scene is run
+in-process (serial, one MPI rank) to its end time and the script records the
+scene, spacing, particle count, ranks (1), Numba threads, number of steps, the
+wall time of the stepping loop and the scene's error metric:
+
+=================  ==========================  ================================
+scene              metric                      spacings (m)
+=================  ==========================  ================================
+``dam-break-dry``  ``l1_depth_error_rel``      0.08, 0.04, 0.02, 0.01
+``dam-break-wet``  ``l1_depth_error_rel``      0.08, 0.04, 0.02, 0.01
+``thacker``        ``l1_surface_error_rel``    0.16, 0.08, 0.06, 0.04
+``lake-at-rest``   ``max_speed`` (1D)          0.2, 0.1, 0.05, 0.025
+=================  ==========================  ================================
+
+The wall time covers only the stepping loop (``sim.step`` and the scene's
+per-step monitoring); scene set-up, particle seeding and the final metrics are
+excluded.  Numba compilation is excluded too: each scene is first run once at
+its coarsest spacing with a tiny end time (warm-up) before anything is timed.
+
+Per scene, the observed order of convergence is the least-squares slope of
+log(error) against log(spacing) (NaN when fewer than two positive errors).
+For ``lake-at-rest`` the "error" is the largest spurious speed, which should be
+at round-off level, so its slope is not a convergence order in the usual sense.
+
+Outputs (in ``--out``, default ``benchmarks/results``):
+
+* a fixed-width table on stdout, then the observed orders;
+* ``error_vs_runtime.csv``: one row per run, with a header row; columns
+  ``scene, spacing, particles, ranks, threads, steps, wall_s, error, metric,
+  observed_order, machine`` (``observed_order`` repeats on each row of a scene;
+  ``machine`` is the processor name, or the machine type, and the CPU count);
+* ``error_vs_runtime.png``: log-log plot of error against wall time, one line
+  per scene (:func:`parsph.io.plot_error_vs_runtime`).
+
+How to run
+----------
+From the repository root, on a quiet machine::
+
+    python benchmarks/error_vs_runtime.py                    # all four scenes
+    python benchmarks/error_vs_runtime.py --scenes thacker,dam-break-dry
+    python benchmarks/error_vs_runtime.py --quick            # smoke test
+    python benchmarks/error_vs_runtime.py --threads 2 --out /tmp/evr
+
+``--quick`` runs only the two coarsest spacings of each scene.  ``--threads``
+sets the Numba threads (default 1, like ``parsph run``; at most
+``NUMBA_NUM_THREADS``).
+
+Expected run time
+-----------------
+``--quick``: about 10 s with the Numba cache warm (add roughly 20-30 s of
+compilation when it is cold).  Full benchmark: roughly 1-2 minutes on one laptop
+core; the finest spacing of each scene dominates (``dam-break-wet`` at 0.01 m
+most), as the cost grows like spacing^-2 in 1D and spacing^-3 in 2D.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from parsph.run import resolve
+from parsph.simulation import Simulation
+
+#: scene -> (metric key, override key for the spacing, spacings coarse to fine)
+SCENES: dict[str, tuple[str, str, tuple[float, ...]]] = {
+    "dam-break-dry": ("l1_depth_error_rel", "water.spacing", (0.08, 0.04, 0.02, 0.01)),
+    "dam-break-wet": ("l1_depth_error_rel", "water.spacing", (0.08, 0.04, 0.02, 0.01)),
+    "thacker": ("l1_surface_error_rel", "water.spacing", (0.16, 0.08, 0.06, 0.04)),
+    "lake-at-rest": ("max_speed", "params.spacing", (0.2, 0.1, 0.05, 0.025)),
+}
+
+#: end time of the warm-up run (s): a few steps, enough to compile every kernel
+WARMUP_T_END = 1e-3
+
+COLUMNS = [
+    "scene",
+    "spacing",
+    "particles",
+    "ranks",
+    "threads",
+    "steps",
+    "wall_s",
+    "error",
+    "metric",
+    "observed_order",
+    "machine",
+]
+
+
+def machine_info() -> str:
+    """Processor name (or machine type) and the number of CPUs, e.g. ``x86_64 (2 cpus)``."""
+    proc = platform.processor() or platform.machine() or "unknown"
+    return f"{proc} ({os.cpu_count()} cpus)"
+
+
+def set_threads(n: int) -> int:
+    """Set the Numba threads (capped at the pool size); returns the number in use."""
+    import numba
+
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    return numba.get_num_threads()
+
+
+def run_scene(name: str, overrides: dict[str, str]) -> tuple[Simulation, dict, float]:
+    """Run one scene to its end; returns the simulation, its metrics and the loop wall time."""
+    r = resolve(name, overrides)
+    sim = Simulation(r.scene)
+    state = r.builtin.start(sim)
+    t_end = r.scene.t_end
+    t0 = time.perf_counter()
+    while sim.t < t_end:
+        sim.step(t_end)
+        r.builtin.on_step(sim, state)
+    wall = time.perf_counter() - t0
+    metrics, _ = r.builtin.metrics(sim, state)
+    return sim, metrics, wall
+
+
+def observed_order(spacings, errors) -> float:
+    """Least-squares slope of log(error) against log(spacing) over the positive errors."""
+    pts = [(s, e) for s, e in zip(spacings, errors) if math.isfinite(e) and e > 0 and s > 0]
+    if len(pts) < 2 or len({s for s, _ in pts}) < 2:
+        return math.nan
+    s, e = np.log(np.array(pts, float)).T
+    return float(np.polyfit(s, e, 1)[0])
+
+
+def fmt_row(row: dict) -> str:
+    return (
+        f"{row['scene']:<14s} {row['spacing']:>8.4g} {row['particles']:>9d} {row['steps']:>7d} "
+        f"{row['wall_s']:>9.3f} {row['error']:>11.4e}  {row['metric']}"
+    )
+
+
+HEADER = (
+    f"{'scene':<14s} {'spacing':>8s} {'particles':>9s} {'steps':>7s} "
+    f"{'wall_s':>9s} {'error':>11s}  metric"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--scenes",
+        default=",".join(SCENES),
+        help=f"comma-separated scenes (default: {','.join(SCENES)})",
+    )
+    p.add_argument("--quick", action="store_true", help="only the two coarsest spacings")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path(__file__).resolve().parent / "results",
+        help="output folder (default: benchmarks/results)",
+    )
+    p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
+    args = p.parse_args(argv)
+
+    names = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    unknown = [s for s in names if s not in SCENES]
+    if unknown:
+        p.error(f"unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENES)}")
+
+    threads = set_threads(args.threads)
+    machine = machine_info()
+    print(f"machine: {machine}; ranks 1, threads {threads}", flush=True)
+
+    # Warm-up: compile every Numba kernel each scene uses before timing anything.
+    t0 = time.perf_counter()
+    for name in names:
+        _, key, spacings = SCENES[name]
+        run_scene(name, {key: str(spacings[0]), "scene.t_end": str(WARMUP_T_END)})
+    print(f"warm-up (Numba compile or cache load): {time.perf_counter() - t0:.1f} s\n", flush=True)
+
+    print(HEADER)
+    print("-" * len(HEADER), flush=True)
+    rows: list[dict] = []
+    for name in names:
+        metric, key, spacings = SCENES[name]
+        if args.quick:
+            spacings = spacings[:2]
+        for dx in spacings:
+            sim, metrics, wall = run_scene(name, {key: str(dx)})
+            row = {
+                "scene": name,
+                "spacing": dx,
+                "particles": int(sim.water.n),
+                "ranks": 1,
+                "threads": threads,
+                "steps": int(sim.steps),
+                "wall_s": wall,
+                "error": float(metrics[metric]),
+                "metric": metric,
+                "machine": machine,
+            }
+            rows.append(row)
+            print(fmt_row(row), flush=True)
+
+    print("\nobserved order of convergence (slope of log error vs log spacing):")
+    for name in names:
+        sub = [r for r in rows if r["scene"] == name]
+        order = observed_order([r["spacing"] for r in sub], [r["error"] for r in sub])
+        for r in sub:
+            r["observed_order"] = order
+        print(f"  {name:<14s} {order:7.3f}  ({SCENES[name][0]}, {len(sub)} spacings)")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv_path = args.out / "error_vs_runtime.csv"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    from parsph.io import plot_error_vs_runtime
+
+    png = plot_error_vs_runtime(args.out / "error_vs_runtime.png", rows)
+    print(f"\nwrote {csv_path}\nwrote {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
