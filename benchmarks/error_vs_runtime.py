@@ -51,7 +51,7 @@ sets the Numba threads (default 1, like ``parsph run``; at most
 
 Expected run time
 -----------------
-``--quick``: about 10 s with the Numba cache warm (add roughly 20-30 s of
+``--quick``: about 10 s with the Numba cache warm (add about 10 s of Numba
 compilation when it is cold).  Full benchmark: roughly 1-2 minutes on one laptop
 core; the finest spacing of each scene dominates (``dam-break-wet`` at 0.01 m
 most), as the cost grows like spacing^-2 in 1D and spacing^-3 in 2D.

@@ -41,10 +41,11 @@ From the repository root, on a quiet machine::
 
 Expected run time
 -----------------
-About 1-2 minutes: per thread count, seeding and 3 + 20 steps of 1e5 particles
-(about 10-20 s at the target rate), plus the cold start-up run (20-40 s of
-Numba compilation) and the cached one (a few seconds).  The smoke test
-(``--dx 0.04 --steps 3``) takes well under a minute, mostly the cold start-up.
+About a minute: per thread count, seeding and 3 + 20 steps of 1e5 particles
+(about 6-10 s at the target rate, plus Numba compilation if the package's cache
+is cold), then the cold start-up run (about 8 s of Numba compilation on a 2-core
+laptop) and the cached one (about 1.5 s).  The smoke test (``--dx 0.04 --steps 3``,
+1.5e4 particles) takes about 12 s, mostly the cold start-up.
 """
 
 from __future__ import annotations

@@ -57,3 +57,31 @@ def test_cli_under_mpi_refuses_clearly(tmp_path, capsys):
     assert main(["run", "dam-break-dry", "--quiet", "--out", out + "/run"]) == 2
     if comm.rank == 0:
         assert "domain decomposition" in capsys.readouterr().err
+
+
+def test_runs_with_no_mpi_library(monkeypatch, tmp_path):
+    """The package imports and runs serially when mpi4py cannot be imported at all."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "mpi4py", None)
+    monkeypatch.setenv("PMI_RANK", "0")  # even as if launched by mpiexec
+    from parsph.cli import main
+
+    out = tmp_path / "run"
+    assert (
+        main(
+            [
+                "run",
+                "dam-break-dry",
+                "--quiet",
+                "--out",
+                str(out),
+                "--set",
+                "water.spacing=0.2",
+                "--set",
+                "scene.t_end=0.2",
+            ]
+        )
+        == 0
+    )
+    assert (out / "summary.json").exists()

@@ -46,10 +46,13 @@ STOKER_GAP = (
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scene", [
-    "dam-break-dry",
-    pytest.param("dam-break-wet", marks=pytest.mark.xfail(reason=STOKER_GAP, strict=True)),
-])
+@pytest.mark.parametrize(
+    "scene",
+    [
+        "dam-break-dry",
+        pytest.param("dam-break-wet", marks=pytest.mark.xfail(reason=STOKER_GAP, strict=True)),
+    ],
+)
 def test_dam_break_convergence(scene):
     spacings = [0.08, 0.04, 0.02]
     errors = [simulate(scene, **{"water.spacing": dx})[1]["l1_depth_error_rel"] for dx in spacings]
@@ -63,3 +66,36 @@ def test_thacker_one_period():
     _, m, _ = simulate("thacker")
     assert m["l1_surface_error_rel"] <= 0.05
     assert m["mass_rel_change"]["water"] <= 1e-12
+
+
+def test_lake_at_rest_on_a_raster_dem(tmp_path):
+    """Still water over a DEM (ESRI ASCII, bilinear) with a dry knoll stays still."""
+    from parsph.scene_io import load_scene
+    from parsph.simulation import Simulation
+    from parsph.terrain import write_esri_ascii
+
+    xs = np.arange(0.0, 10.01, 0.5)
+    X, Y = np.meshgrid(xs, xs)
+    Z = 0.3 * np.exp(-((X - 5) ** 2 + (Y - 5) ** 2) / 2.0) + 0.01 * X
+    write_esri_ascii(tmp_path / "knoll.asc", 0.0, 0.0, 0.5, Z)
+    (tmp_path / "s.toml").write_text("""
+[scene]
+name = "dem-lake"
+dim = 2
+t_end = 3.0
+[terrain]
+dem = "knoll.asc"
+[water]
+spacing = 0.25
+[[water.regions]]
+kind = "all"
+level = 0.2
+[[walls]]
+points = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0]]
+""")
+    sim = Simulation(load_scene(tmp_path / "s.toml"))
+    assert not np.any(np.hypot(sim.water.x[:, 0] - 5, sim.water.x[:, 1] - 5) < 0.5)  # dry top
+    while sim.t < 3.0:
+        sim.step(3.0)
+    assert np.abs(sim.water.v).max() <= 1e-3
+    assert np.abs(sim.water.h + sim.elevation(sim.water.x) - 0.2).max() <= 1e-3

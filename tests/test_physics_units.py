@@ -1,0 +1,60 @@
+"""Unit tests of single operators: Manning friction, edge drop, wall images."""
+
+import numpy as np
+import pytest
+
+from parsph.boundaries import Walls
+from parsph.physics.water import edge_drop, manning_implicit
+from parsph.scene import Wall
+
+
+def test_manning_semi_implicit_formula_and_never_reverses():
+    v = np.array([[2.0, 0.0], [-0.5, 0.5], [0.0, 0.0]])
+    h = np.array([0.1, 0.01, 1.0])
+    n, dt, g = 0.03, 0.5, 9.81
+    v0 = v.copy()
+    manning_implicit(v, h, n, dt, g, 1e-6)
+    speed = np.sqrt((v0**2).sum(1))
+    expect = v0 / (1.0 + dt * g * n * n * speed / h ** (4 / 3))[:, None]
+    np.testing.assert_allclose(v, expect, rtol=1e-14)
+    assert np.all(v * v0 >= 0.0)  # same signs: friction never pushes backwards
+    manning_implicit(v, h, n, 1e6, g, 1e-6)  # a huge step stops, never reverses
+    assert np.all(v * v0 >= 0.0) and np.abs(v).max() < 1e-3
+
+
+def test_edge_drop_dam_front_and_shoreline_at_rest():
+    # a particle at a right-hand edge (deficit points left) with 1 m of water
+    x = np.array([[0.0]])
+    l = np.array([0.1])
+    deficit = np.array([[-3.0]])
+    flat = edge_drop(x, l, np.array([1.0]), np.array([1.0]), deficit, lambda p: 0 * p[:, 0])
+    assert flat[0] == 1.0  # dry flat bed beyond the front: full drop
+    bank = edge_drop(
+        x, l, np.array([0.5]), np.array([0.01]), deficit, lambda p: 0.49 + 5.0 * p[:, 0]
+    )  # the bank rises above the water
+    assert bank[0] == 0.0
+    inside = edge_drop(
+        x, l, np.array([1.0]), np.array([1.0]), np.zeros((1, 1)), lambda p: 0 * p[:, 0]
+    )
+    assert inside[0] == 0.0
+
+
+def test_wall_images_box_corner_once():
+    box = Wall(points=((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)))
+    walls = Walls([box], 2, ((0.0, 1.0), (0.0, 1.0)))
+    f = {"gid": np.array([5]), "x": np.array([[0.95, 0.9]]), "v": np.array([[1.0, 2.0]])}
+    g = walls.ghosts(f, 0.2)
+    pts = {tuple(np.round(p, 12)) for p in g["x"]}
+    assert pts == {(1.05, 0.9), (0.95, 1.1), (1.05, 1.1)}
+    assert len(g["x"]) == 3 and len(set(g["gid"])) == 3
+    k = int(np.argmin(np.abs(g["x"][:, 0] - 1.05) + np.abs(g["x"][:, 1] - 1.1)))
+    np.testing.assert_allclose(g["v"][k], [-1.0, -2.0])
+
+
+def test_wall_reflects_crossing_particle_1d():
+    walls = Walls([Wall(points=((1.0,),))], 1, ((0.0, 1.0),))
+    x_old = np.array([[0.99]])
+    x = np.array([[1.02]])
+    v = np.array([[3.0]])
+    walls.reflect(x_old, x, v)
+    assert x[0, 0] == pytest.approx(0.98) and v[0, 0] == -3.0
