@@ -36,6 +36,18 @@ class Resolved:
     overrides: dict = field(default_factory=dict)
 
 
+def check_runtime(scene: Scene) -> None:
+    """Fail before anything is written if the scene asks for a missing optional package."""
+    if scene.output.vtk:
+        try:
+            import pyvista  # noqa: F401
+        except ImportError as err:
+            raise SceneError(
+                "output.vtk",
+                "VTK output needs pyvista: pip install 'parsph[vtk]' (or set output.vtk = false)",
+            ) from err
+
+
 def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     """A built-in scene name or a TOML file, with ``--set`` overrides applied."""
     from parsph.scene_io import load_scene, parse_overrides, scene_from_dict, scene_to_toml
@@ -51,6 +63,7 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
         import dataclasses
 
         scene = dataclasses.replace(scene, source=scene_to_toml(scene))
+        check_runtime(scene)
         return Resolved(scene, b, None, overrides)
     path = Path(ref)
     if path.suffix != ".toml" and not path.exists():
@@ -65,6 +78,7 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     if not path.exists():
         raise SceneError("SCENE", f"scene file '{ref}' does not exist")
     scene = load_scene(path, overrides=overrides, base_dir=path.parent)
+    check_runtime(scene)
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
 
 

@@ -141,3 +141,13 @@ def test_console_script_runs():
         cwd=Path(__file__).parent,
     )
     assert "thacker" in r.stdout
+
+
+def test_vtk_without_pyvista_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pyvista", None)
+    out = tmp_path / "run"
+    assert (
+        main(["run", "dam-break-dry", "--quiet", "--out", str(out), "--set", "output.vtk=true"])
+        == 2
+    )
+    assert "output.vtk" in capsys.readouterr().err and not out.exists()
