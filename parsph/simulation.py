@@ -136,7 +136,7 @@ class Simulation:
         """Accelerations and d(ln h)/dt of the water particles at state (x, v, h)."""
         wk = self.work(x, v, h)
         n = wk.n_owned
-        accel, dlnh, deficit = water.water_rates(
+        accel, dlnh, deficit, grad_eta = water.water_rates(
             wk.x,
             wk.v,
             wk.h,
@@ -152,7 +152,9 @@ class Simulation:
         )
         self._check_term(x, accel, "water momentum (surface gradient, viscosity)")
         self._check_term(x, dlnh, "water continuity (d ln h/dt)")
-        drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h, deficit, self.elevation_clamped)
+        drop = water.edge_drop(
+            x, wk.l[:n], wk.eta[:n], h, deficit, grad_eta, self.elevation_clamped
+        )
         accel -= self.g * drop[:, None] * deficit
         self._check_term(x, accel, "water edge term (free-surface drop at a front)")
         return accel, dlnh

@@ -22,21 +22,31 @@ def test_manning_semi_implicit_formula_and_never_reverses():
     assert np.all(v * v0 >= 0.0) and np.abs(v).max() < 1e-3
 
 
-def test_edge_drop_dam_front_and_shoreline_at_rest():
-    # a particle at a right-hand edge (deficit points left) with 1 m of water
+def test_edge_drop_dam_front_shoreline_and_tilted_surface():
+    # a particle at a right-hand edge (deficit points left)
     x = np.array([[0.0]])
     l = np.array([0.1])
     deficit = np.array([[-3.0]])
-    flat = edge_drop(x, l, np.array([1.0]), np.array([1.0]), deficit, lambda p: 0 * p[:, 0])
-    assert flat[0] == 1.0  # dry flat bed beyond the front: full drop
-    bank = edge_drop(
-        x, l, np.array([0.5]), np.array([0.01]), deficit, lambda p: 0.49 + 5.0 * p[:, 0]
-    )  # the bank rises above the water
-    assert bank[0] == 0.0
-    inside = edge_drop(
-        x, l, np.array([1.0]), np.array([1.0]), np.zeros((1, 1)), lambda p: 0 * p[:, 0]
-    )
-    assert inside[0] == 0.0
+
+    def drop(eta, h, grad, bed, d=deficit):
+        return edge_drop(x, l, np.array([eta]), np.array([h]), d, np.array([[grad]]), bed)[0]
+
+    # dam face over a dry flat bed: the full depth
+    assert drop(1.0, 1.0, 0.0, lambda p: 0 * p[:, 0]) == 1.0
+    # a front running downhill: the full depth (never more than h)
+    assert drop(1.0, 0.3, -0.5, lambda p: 0.7 - 2.0 * p[:, 0]) == 0.3
+    # shoreline at rest: the bank rises above the water, no drop
+    assert drop(0.5, 0.01, 0.0, lambda p: 0.49 + 5.0 * p[:, 0]) == 0.0
+
+    # a tilted surface falling towards a rising bank (Thacker): the extended
+    # surface meets the bank below its own level, no drop even though eta_i > Z_o
+    def bank(p):
+        return 0.40 + 0.2 * p[:, 0]  # Z_i = 0.40, Z_o = 0.44 two supports out
+
+    assert drop(0.45, 0.05, -0.1, bank) == 0.0
+    assert drop(0.45, 0.05, 0.0, bank) == pytest.approx(0.01)  # flat surface: it would see 1 cm
+    # no deficit (interior particle): no drop
+    assert drop(1.0, 1.0, 0.0, lambda p: 0 * p[:, 0], d=np.zeros((1, 1))) == 0.0
 
 
 def test_wall_images_box_corner_once():

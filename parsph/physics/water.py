@@ -94,12 +94,14 @@ def water_rates(x, v, h, V, l, eta, start, nbr, n_target, alpha, g, depth_floor)
       the caller, see :func:`edge_drop`),
     * ``dlnh`` :math:`= -\\nabla\\cdot v_i = -\\sum_{ab} G_{i,ab} C_{i,ab}`,
     * ``deficit`` :math:`D_i`: zero inside a regular distribution, pointing
-      inwards at a free edge, where it equals :math:`-\\int_{dry}\\nabla W`.
+      inwards at a free edge, where it equals :math:`-\\int_{dry}\\nabla W`,
+    * ``grad_eta`` :math:`C_i E_i`, the corrected free-surface gradient.
     """
     dim = x.shape[1]
     accel = np.zeros((n_target, dim))
     dlnh = np.zeros(n_target)
     deficit = np.zeros((n_target, dim))
+    grad_eta = np.zeros((n_target, dim))
     for i in nb.prange(n_target):
         m00 = m01 = m10 = m11 = 0.0
         d0 = d1 = e0 = e1 = 0.0
@@ -148,13 +150,15 @@ def water_rates(x, v, h, V, l, eta, start, nbr, n_target, alpha, g, depth_floor)
                 av0 -= V[j] * pi * gw0
                 av1 -= V[j] * pi * gw1
         c00, c01, c10, c11 = correction_tensor(m00, m01, m10, m11, dim)
-        accel[i, 0] = -g * (c00 * e0 + c01 * e1) + av0
+        grad_eta[i, 0] = c00 * e0 + c01 * e1
+        accel[i, 0] = -g * grad_eta[i, 0] + av0
         deficit[i, 0] = d0
         if dim == 2:
-            accel[i, 1] = -g * (c10 * e0 + c11 * e1) + av1
+            grad_eta[i, 1] = c10 * e0 + c11 * e1
+            accel[i, 1] = -g * grad_eta[i, 1] + av1
             deficit[i, 1] = d1
         dlnh[i] = -(g00 * c00 + g01 * c01 + g10 * c10 + g11 * c11)
-    return accel, dlnh, deficit
+    return accel, dlnh, deficit, grad_eta
 
 
 @nb.njit(cache=True)
@@ -196,21 +200,30 @@ def edge_drop(
     eta: np.ndarray,
     h: np.ndarray,
     deficit: np.ndarray,
+    grad_eta: np.ndarray,
     elevation,
     reach: float = 2.0,
 ) -> np.ndarray:
-    """Drop of the free surface across a free edge, :math:`\\eta_i - \\eta^*_i \\ge 0`.
+    """Drop of the free surface across a free edge, :math:`0 \\le \\eta_i - \\eta^*_i \\le h_i`.
 
     The dry side of particle i is taken at one kernel support outwards,
     :math:`x_o = x_i - 2 l_i D_i / |D_i|`, where the terrain is :math:`Z_o`.
-    Water there would stand at :math:`\\eta^* = \\min(Z_o, \\eta_i)`
-    (hydrostatic reconstruction, Audusse et al. 2004): a dam-break front on a
-    dry bed sees its full depth, a shoreline at rest (bank above the water)
-    sees none, so still water stays exactly still.
+    Water there would stand :math:`\\max(\\eta_o - Z_o, 0)` deep (hydrostatic
+    reconstruction, Audusse et al. 2004), and the drop is that depth, at most
+    :math:`h_i`.  On flat or falling ground (:math:`Z_o \\le Z_i`: a dam-break
+    face, a front running downhill) :math:`\\eta_o = \\eta_i`, so the edge feels
+    its full depth.  On a rising bank (:math:`Z_o > Z_i`: a shoreline) the
+    surface is extended with its own gradient,
+    :math:`\\eta_o = \\eta_i + \\nabla\\eta_i\\cdot(x_o - x_i)`, so a shoreline whose
+    bank rises above the (possibly tilted) surface feels no edge force: still
+    water stays still and Thacker's planar surface slides without its thin
+    edge being squeezed.
     """
     norm = np.sqrt(np.sum(deficit**2, axis=1))
     safe = np.where(norm > 0.0, norm, 1.0)
-    x_out = x - (reach * l / safe)[:, None] * deficit
-    z_out = elevation(x_out)
-    drop = np.where(norm > 0.0, np.maximum(eta - z_out, 0.0), 0.0)
+    step = -(reach * l / safe)[:, None] * deficit
+    z_out = elevation(x + step)
+    bank = z_out > eta - h
+    eta_out = eta + np.where(bank, np.sum(grad_eta * step, axis=1), 0.0)
+    drop = np.where(norm > 0.0, np.maximum(eta_out - z_out, 0.0), 0.0)
     return np.minimum(drop, h)

@@ -13,7 +13,7 @@ Run::
 
 Metric ``l1_surface_error_rel``: sum_i A_i |eta_i - eta_s(x_i, T)| / sum_i A_i h(x_i, T)
 over the particles (A_i = V_i / h_i), the free-surface error relative to the
-mean depth (must be <= 0.05).  About 3 s on a laptop core at the default 0.04 m.
+mean depth (must be <= 0.05).  About 20 s on a laptop core at the default 0.02 m.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ A, H0, ETA = 1.0, 0.1, 0.5
 class Thacker(BuiltinScene):
     name = "thacker"
     summary = "planar surface oscillating in a paraboloid (2D, moving shoreline), one period"
-    defaults = {"spacing": 0.04, "periods": 1.0}
+    defaults = {"spacing": 0.02, "periods": 1.0}
 
     def scene_dict(self, p):
         om = np.sqrt(2 * 9.81 * H0) / A
