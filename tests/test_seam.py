@@ -14,15 +14,9 @@ def test_serial_seam_without_mpi():
 
 
 def test_make_seam_is_serial_outside_a_launcher(monkeypatch):
-    for k in (
-        "PMI_RANK",
-        "PMI_SIZE",
-        "OMPI_COMM_WORLD_SIZE",
-        "PMIX_RANK",
-        "SLURM_PROCID",
-        "MPI_LOCALNRANKS",
-        "HYDI_CONTROL_FD",
-    ):
+    from parsph.parallel.seam import MPI_LAUNCHER_ENV
+
+    for k in MPI_LAUNCHER_ENV:
         monkeypatch.delenv(k, raising=False)
     assert isinstance(make_seam(), SerialSeam)
 

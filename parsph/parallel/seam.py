@@ -117,7 +117,7 @@ class MpiSeam(Seam):
         self.comm.Abort(code)
 
 
-_MPI_ENV = (
+MPI_LAUNCHER_ENV = (
     "PMI_RANK",
     "PMI_SIZE",
     "OMPI_COMM_WORLD_SIZE",
@@ -130,7 +130,7 @@ _MPI_ENV = (
 
 def launched_by_mpi() -> bool:
     """True when an MPI launcher started this process (no MPI import needed)."""
-    return any(k in os.environ for k in _MPI_ENV)
+    return any(k in os.environ for k in MPI_LAUNCHER_ENV)
 
 
 def make_seam(force_serial: bool = False) -> Seam:
