@@ -151,3 +151,29 @@ def test_vtk_without_pyvista_is_a_clear_error(tmp_path, capsys, monkeypatch):
         == 2
     )
     assert "output.vtk" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_step_runs_only_what_the_scene_needs(tmp_path):
+    """summary.json lists the operators of a step; a scene without walls or friction has none."""
+    runs = {}
+    for name, sets in {
+        "thacker": ["water.spacing=0.2", "params.periods=0.05"],
+        "dam-break-dry": ["water.spacing=0.2", "scene.t_end=0.1"],
+        "manning": ["water.spacing=0.2", "scene.t_end=0.1", "water.manning=0.03"],
+    }.items():
+        scene = "dam-break-dry" if name == "manning" else name
+        out = tmp_path / name
+        args = ["run", scene, "--quiet", "--out", str(out)]
+        for s in sets:
+            args += ["--set", s]
+        assert main(args) == 0
+        runs[name] = json.loads((out / "summary.json").read_text())["operators"]
+    assert runs["thacker"] == ["neighbours", "water.rates", "water.edge_drop"]
+    assert runs["dam-break-dry"] == [
+        "walls.ghosts",
+        "neighbours",
+        "water.rates",
+        "water.edge_drop",
+        "walls.reflect",
+    ]
+    assert runs["manning"] == runs["dam-break-dry"] + ["water.manning"]
