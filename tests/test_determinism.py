@@ -58,14 +58,21 @@ def test_independent_of_thread_count():
     assert_bitwise(final_state("thacker", sets, threads=1), final_state("thacker", sets, threads=2))
 
 
-def test_python_reference_matches_jit(tmp_path):
-    """Every kernel also runs as plain Python (NUMBA_DISABLE_JIT=1): same answer."""
+@pytest.mark.parametrize(
+    "name, small",
+    [
+        ("dam-break-wet", SMALL),
+        ("thacker", {"water.spacing": "0.25", "params.periods": "0.1"}),
+    ],
+)
+def test_python_reference_matches_jit(name, small):
+    """Every kernel also runs as plain Python (NUMBA_DISABLE_JIT=1): same answer, 1D and 2D."""
     here = os.path.dirname(__file__)
     code = "\n".join(
         [
             f"import json, sys; sys.path.insert(0, {here!r})",
-            "from test_determinism import final_state, SMALL",
-            "s = final_state('dam-break-wet', SMALL, steps=5)",
+            "from test_determinism import final_state",
+            f"s = final_state({name!r}, {small!r}, steps=5)",
             "print(json.dumps({k: v.tolist() for k, v in s.items()}))",
         ]
     )
@@ -74,6 +81,6 @@ def test_python_reference_matches_jit(tmp_path):
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     ).stdout
     py = {k: np.asarray(v) for k, v in json.loads(out).items()}
-    jit = final_state("dam-break-wet", SMALL, steps=5)
+    jit = final_state(name, small, steps=5)
     for k in jit:
         np.testing.assert_allclose(py[k], jit[k], rtol=1e-12, atol=1e-14, err_msg=k)
