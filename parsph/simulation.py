@@ -111,7 +111,7 @@ class Simulation:
         hi = np.array([b for _, b in self.extent])
         return self.terrain.elevation(np.clip(x, lo, hi))
 
-    def gather_sources(self, x, v, h) -> dict[str, np.ndarray]:
+    def gather_sources(self, x, v, h) -> tuple[dict[str, np.ndarray], float]:
         """Owned particles followed by their ghosts, and the pair reach."""
         lay = self.water
         l = self.smoothing_length(lay.V, h)
