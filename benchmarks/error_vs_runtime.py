@@ -60,16 +60,14 @@ most), as the cost grows like spacing^-2 in 1D and spacing^-3 in 2D.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from parsph.io.tables import machine_info, write_rows_csv
 from parsph.run import resolve
 from parsph.simulation import Simulation
 
@@ -97,12 +95,6 @@ COLUMNS = [
     "observed_order",
     "machine",
 ]
-
-
-def machine_info() -> str:
-    """Processor name (or machine type) and the number of CPUs, e.g. ``x86_64 (2 cpus)``."""
-    proc = platform.processor() or platform.machine() or "unknown"
-    return f"{proc} ({os.cpu_count()} cpus)"
 
 
 def set_threads(n: int) -> int:
@@ -216,12 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:<14s} {order:7.3f}  ({SCENES[name][0]}, {len(sub)} spacings)")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    csv_path = args.out / "error_vs_runtime.csv"
-    with open(csv_path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    csv_path = write_rows_csv(args.out / "error_vs_runtime.csv", rows, COLUMNS)
     from parsph.io import plot_error_vs_runtime
 
     png = plot_error_vs_runtime(args.out / "error_vs_runtime.png", rows)

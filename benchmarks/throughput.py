@@ -51,16 +51,16 @@ laptop) and the cached one (about 1.5 s).  The smoke test (``--dx 0.04 --steps 3
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from parsph.io.tables import machine_info, write_rows_csv
 
 TARGET_PER_CORE = 3e5  # particle-steps/s on one core
 TARGET_CACHED_S = 5.0  # cached start-up, s
@@ -78,12 +78,6 @@ COLUMNS = [
     "interactions_per_s",
     "machine",
 ]
-
-
-def machine_info() -> str:
-    """Processor name (or machine type) and the number of CPUs, e.g. ``x86_64 (2 cpus)``."""
-    proc = platform.processor() or platform.machine() or "unknown"
-    return f"{proc} ({os.cpu_count()} cpus)"
 
 
 def dam_break_2d(dx: float):
@@ -307,12 +301,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"target cached start-up <= {TARGET_CACHED_S:g} s: {wall:.2f} s ({ok})")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    csv_path = args.out / "throughput.csv"
-    with open(csv_path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    csv_path = write_rows_csv(args.out / "throughput.csv", rows, COLUMNS)
     png = plot(args.out / "throughput.png", rows)
     print(f"\nwrote {csv_path}\nwrote {png}")
     return 0

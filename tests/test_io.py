@@ -254,3 +254,13 @@ def test_plots(tmp_path):
     p5 = plot_error_vs_runtime(tmp_path / "err.png", rows)
     for p in (p1, p2, p3, p4, p5):
         assert _is_png(p)
+
+
+def test_rows_csv_round_trip(tmp_path):
+    from parsph.io.tables import machine_info, write_rows_csv
+
+    rows = [{"scene": "a", "error": 0.1 + 0.2, "n": 3, "extra": "ignored"}, {"scene": "b"}]
+    path = write_rows_csv(tmp_path / "sub" / "t.csv", rows, ["scene", "error", "n"])
+    lines = path.read_text().splitlines()
+    assert lines == ["scene,error,n", "a,0.30000000000000004,3", "b,,"]
+    assert "cpus" in machine_info()
