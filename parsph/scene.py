@@ -80,6 +80,35 @@ class Wall:
 
 
 @dataclass(frozen=True)
+class OpenLine:
+    """An open (absorbing) boundary: a point (x,) in 1D or a polyline in 2D.
+
+    The fluid side is as for walls (1D: towards the middle of the extent; 2D:
+    left of each segment's direction).  ``level`` is the still-water
+    free-surface elevation outside (h_inf = level - Z on the line): a number
+    or a time series ((t0, level0), (t1, level1), ...), linear in between.
+    ``treatment``: "absorbing" (Riemann invariants) or "outflow" (star state kept).
+    """
+
+    points: tuple[tuple[float, ...], ...]
+    level: float | tuple[tuple[float, float], ...]
+    treatment: str = "absorbing"
+
+
+@dataclass(frozen=True)
+class Inflow:
+    """A prescribed inflow on a line (point in 1D, polyline in 2D, fluid side as for walls).
+
+    ``discharge`` per unit width (m^2/s) and/or ``depth`` (m): each a number or
+    a time series ((t0, v0), (t1, v1), ...); at least one is given.
+    """
+
+    points: tuple[tuple[float, ...], ...]
+    discharge: float | tuple[tuple[float, float], ...] | None = None
+    depth: float | tuple[tuple[float, float], ...] | None = None
+
+
+@dataclass(frozen=True)
 class Gauge:
     """A point where the free surface and velocity are recorded over time."""
 
@@ -119,6 +148,8 @@ class Scene:
     terrain: Terrain
     water: WaterLayer | None = None
     walls: tuple[Wall, ...] = ()
+    open: tuple[OpenLine, ...] = ()
+    inflow: tuple[Inflow, ...] = ()
     gauges: tuple[Gauge, ...] = ()
     numerics: Numerics = field(default_factory=Numerics)
     output: Output = field(default_factory=Output)

@@ -40,6 +40,17 @@ File layout
     [[walls]]               # optional, repeated
     points = [[0.0]]        # 1D: one point; 2D: polyline [[x, y], ...], >= 2 points
 
+    [[open]]                # optional, repeated: open (absorbing) boundary lines
+    points = [[40.0]]       # 1D: one point; 2D: polyline, >= 2 points; fluid side as walls
+    level = 1.0             # still-water free-surface elevation outside (m), or a
+                            #   time series [[t0, level0], [t1, level1], ...]
+    treatment = "absorbing" # optional: "absorbing" (Riemann invariants) or "outflow"
+
+    [[inflow]]              # optional, repeated: prescribed inflow on a line
+    points = [[0.0]]        # as for open lines (the fluid side is the inflow side)
+    discharge = 0.1         # per unit width, m^2/s, and/or depth = <m>: at least one;
+                            #   each a number >= 0 or a series [[t, value], ...]
+
     [[gauges]]              # optional, repeated
     name = "G1"             # optional, default "G<n>"; unique
     position = [12.0]       # dim numbers, inside the extent
@@ -83,7 +94,19 @@ from typing import Any
 import numpy as np
 
 from .expr import ExprError, compile_expr
-from .scene import Gauge, Numerics, Output, Region, Scene, SceneError, Terrain, Wall, WaterLayer
+from .scene import (
+    Gauge,
+    Inflow,
+    Numerics,
+    OpenLine,
+    Output,
+    Region,
+    Scene,
+    SceneError,
+    Terrain,
+    Wall,
+    WaterLayer,
+)
 from .terrain import TerrainError, make_terrain, read_esri_ascii
 
 __all__ = [
@@ -95,7 +118,11 @@ __all__ = [
     "scene_to_toml",
 ]
 
-_TOP_KEYS = ("scene", "terrain", "water", "walls", "gauges", "numerics", "output", "params")
+_TOP_KEYS = ("scene", "terrain", "water", "walls", "open", "inflow", "gauges", "numerics",
+             "output", "params")  # fmt: skip
+_OPEN_KEYS = ("points", "level", "treatment")
+_INFLOW_KEYS = ("points", "discharge", "depth")
+_TREATMENTS = ("absorbing", "outflow")
 _SCENE_KEYS = ("name", "dim", "t_end")
 _TERRAIN_KEYS = ("extent", "expr", "dem")
 _WATER_KEYS = ("spacing", "manning", "density", "regions")
@@ -477,6 +504,86 @@ def _parse_walls(d: Mapping, dim: int) -> tuple[Wall, ...]:
     return tuple(walls)
 
 
+def _parse_line_points(table: Mapping, dim: int, extent, path: str) -> tuple:
+    items = _array(_required(table, "points", path), f"{path}.points")
+    if dim == 1 and len(items) != 1:
+        raise SceneError(f"{path}.points", f"a 1D line is one point [[x]], got {len(items)}")
+    if dim == 2 and len(items) < 2:
+        raise SceneError(f"{path}.points", f"a 2D line needs at least 2 points, got {len(items)}")
+    pts = tuple(_vector(p, dim, f"{path}.points[{i}]") for i, p in enumerate(items))
+    for i, p in enumerate(pts):
+        if not _inside(tuple((c, c) for c in p), extent):
+            raise SceneError(
+                f"{path}.points[{i}]",
+                f"point ({', '.join(f'{c:g}' for c in p)}) is outside the terrain extent "
+                f"{_fmt_extent(extent)}",
+            )
+    if dim == 2:
+        for i in range(len(pts) - 1):
+            if pts[i] == pts[i + 1]:
+                raise SceneError(f"{path}.points[{i + 1}]", "repeats the previous point")
+    return pts
+
+
+def _series(value: Any, path: str, nonneg: bool) -> float | tuple[tuple[float, float], ...]:
+    """A number, or a time series [[t0, v0], [t1, v1], ...] with increasing times."""
+    check = _nonneg if nonneg else _float
+    if not isinstance(value, (list, tuple)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(path, f"expected a number or a series [[t, value], ...], got "
+                                   f"{_tname(value)}")  # fmt: skip
+        return check(value, path)
+    rows = _array(value, path)
+    if not rows:
+        raise SceneError(path, "a time series needs at least one [t, value] pair")
+    out = []
+    for i, row in enumerate(rows):
+        t, v = _vector(row, 2, f"{path}[{i}]")
+        check(v, f"{path}[{i}][1]")
+        if out and t <= out[-1][0]:
+            raise SceneError(f"{path}[{i}][0]", f"times must increase, got {t:g} after "
+                                                f"{out[-1][0]:g}")  # fmt: skip
+        out.append((t, v))
+    return tuple(out)
+
+
+def _parse_open(d: Mapping, dim: int, extent) -> tuple[OpenLine, ...]:
+    lines = []
+    for k, item in enumerate(_array(d.get("open", []), "open")):
+        path = f"open[{k}]"
+        ot = _table(item, path)
+        _check_keys(ot, _OPEN_KEYS, path)
+        pts = _parse_line_points(ot, dim, extent, path)
+        level = _series(_required(ot, "level", path), f"{path}.level", nonneg=False)
+        treatment = _str(ot.get("treatment", "absorbing"), f"{path}.treatment")
+        if treatment not in _TREATMENTS:
+            raise SceneError(
+                f"{path}.treatment", f"unknown treatment '{treatment}' ({', '.join(_TREATMENTS)})"
+            )
+        lines.append(OpenLine(points=pts, level=level, treatment=treatment))
+    return tuple(lines)
+
+
+def _parse_inflow(d: Mapping, dim: int, extent, has_water: bool) -> tuple[Inflow, ...]:
+    flows = []
+    for k, item in enumerate(_array(d.get("inflow", []), "inflow")):
+        path = f"inflow[{k}]"
+        it = _table(item, path)
+        _check_keys(it, _INFLOW_KEYS, path)
+        if not has_water:
+            raise SceneError(path, "an inflow needs a [water] layer (its particle spacing)")
+        pts = _parse_line_points(it, dim, extent, path)
+        if "discharge" not in it and "depth" not in it:
+            raise SceneError(path, "at least one of 'discharge' and 'depth' is required")
+        kw = {
+            key: _series(it[key], f"{path}.{key}", nonneg=True)
+            for key in ("discharge", "depth")
+            if key in it
+        }
+        flows.append(Inflow(points=pts, **kw))
+    return tuple(flows)
+
+
 def _parse_gauges(d: Mapping, dim: int, extent) -> tuple[Gauge, ...]:
     gauges: list[Gauge] = []
     for k, g in enumerate(_array(d.get("gauges", []), "gauges")):
@@ -617,6 +724,8 @@ def scene_from_dict(
         terrain=terrain,
         water=_parse_water(d, dim, terrain.extent, base, check_files),
         walls=_parse_walls(d, dim),
+        open=_parse_open(d, dim, terrain.extent),
+        inflow=_parse_inflow(d, dim, terrain.extent, "water" in d),
         gauges=_parse_gauges(d, dim, terrain.extent),
         numerics=_parse_numerics(d),
         output=_parse_output(d),
@@ -806,6 +915,10 @@ def scene_to_toml(scene: Scene) -> str:
             parts += _section("[[water.regions]]", dataclasses.asdict(r))
     for wall in scene.walls:
         parts += _section("[[walls]]", {"points": wall.points})
+    for line in scene.open:
+        parts += _section("[[open]]", dataclasses.asdict(line))
+    for flow in scene.inflow:
+        parts += _section("[[inflow]]", dataclasses.asdict(flow))
     for g in scene.gauges:
         parts += _section("[[gauges]]", {"name": g.name, "position": g.position})
     parts += _section("[numerics]", dataclasses.asdict(scene.numerics))

@@ -26,6 +26,7 @@ import numpy as np
 from parsph.boundaries import Walls
 from parsph.kernels import SUPPORT, w_array
 from parsph.neighbours import NeighbourSearch, build_cells, neighbour_list
+from parsph.open_boundaries import OpenBoundaries
 from parsph.parallel import Seam, SerialSeam
 from parsph.physics import water
 from parsph.scene import Scene
@@ -76,6 +77,11 @@ class Simulation:
             "water", scene.water, self.terrain, self.extent, self.dim, base_dir=base_dir
         )
         self.walls = Walls(scene.walls, self.dim, self.extent)
+        # open boundaries (issue 4): absorbing/outflow lines and inflows of the water layer
+        self.open = OpenBoundaries(
+            scene.open, scene.inflow, self.dim, self.extent, self.elevation_clamped, self.g,
+            scene.water.spacing, self.num.l_factor, self.num.depth_floor,
+        )  # fmt: skip
         self.manning = scene.water.manning
         self.t = 0.0
         self.steps = 0
@@ -89,11 +95,15 @@ class Simulation:
     # ------------------------------------------------------------------ assembly
     def _assemble(self) -> list[str]:
         ops = []
+        if self.open:
+            ops.append("open.ghosts")
         if len(self.walls):
             ops.append("walls.ghosts")
         ops += ["neighbours", "water.rates", "water.edge_drop"]
         if len(self.walls):
             ops.append("walls.reflect")
+        if self.open:
+            ops.append("open.remove_create")
         if self.manning > 0.0:
             ops.append("water.manning")
         return ops
@@ -119,6 +129,8 @@ class Simulation:
         own = {"gid": lay.gid, "x": x, "v": v, "h": h, "V": lay.V, "l": l, "eta": eta}
         l_max = self.seam.max(float(l.max()) if len(l) else 0.0)
         reach = SUPPORT * l_max
+        if self.open:  # open boundaries (issue 4): ghosts beyond open lines, inflow buffers
+            own, reach = self.open.with_ghosts(own, reach, self.t)
         if not len(self.walls):
             return own, reach
         ghosts = self.walls.ghosts(own, reach)
@@ -155,6 +167,8 @@ class Simulation:
         drop = water.edge_drop(
             x, wk.l[:n], wk.eta[:n], h, deficit, grad_eta, self.elevation_clamped
         )
+        if self.open:  # open boundaries (issue 4): ghosts complete the kernel, no free edge
+            drop[self.open.active] = 0.0
         accel -= self.g * drop[:, None] * deficit
         self._check_term(x, accel, "water edge term (free-surface drop at a front)")
         return accel, dlnh
@@ -182,6 +196,7 @@ class Simulation:
             c = water.wave_speed(lay.h, self.g)
             speed = np.sqrt(np.sum(lay.v**2, axis=1))
             local = float(np.min(l / (c + speed + 1e-300)))
+        local = min(local, self.open.time_scale())  # open boundaries (issue 4): inflow buffers
         return self.num.cfl * self.seam.min(local)
 
     # ------------------------------------------------------------------ step
@@ -213,6 +228,8 @@ class Simulation:
 
         self._check(x1, v1, h1, dt_cfl)
         lay.x, lay.v, lay.h = x1, v1, h1
+        if self.open:  # open boundaries (issue 4): remove outflow, create inflow, budget
+            self.open.after_step(lay, self.t, dt)
         self.t += dt
         self.steps += 1
         self.dt = dt

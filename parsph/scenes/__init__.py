@@ -102,12 +102,15 @@ def l1_rel(area: np.ndarray, value: np.ndarray, exact: np.ndarray, norm: np.ndar
 
 def registry() -> dict[str, BuiltinScene]:
     """All built-in scenes by name, in ``parsph list`` order."""
-    from parsph.scenes import dam_break, lake_at_rest, thacker
+    from parsph.scenes import dam_break, lake_at_rest, reflection, thacker
 
     scenes = [
         lake_at_rest.LakeAtRest(),
         dam_break.DamBreakDry(),
         dam_break.DamBreakWet(),
         thacker.Thacker(),
+        reflection.Reflection1D(),
+        reflection.Reflection2D(),
+        reflection.InflowChannel(),
     ]
     return {s.name: s for s in scenes}

@@ -1,0 +1,593 @@
+"""Open boundaries: absorbing lines (Riemann invariants), outflow, prescribed inflow.
+
+An open line is a point in 1D or a polyline in 2D, with the fluid on the same
+side as for walls (:mod:`parsph.boundaries`): in 1D the side where the middle
+of the terrain extent lies, in 2D the left of each segment's direction.
+``n`` below is the unit normal pointing into the fluid; the outward normal is
+``-n`` and :math:`u = v\\cdot(-n)` the outward normal velocity.
+
+Absorbing treatment (DESIGN.md section 5, corrected formulas; Vacondio,
+Rogers, Stansby & Mignosa 2012, J. Hydraul. Eng. 138:530).  For every
+particle i within one kernel support (the active zone) of a line, the
+unconstrained "star" state at its foot point :math:`x_b` on the line is the
+linear moving-least-squares (MLS) fit of the interior particles
+(:func:`mls_linear`, exact for linear fields), with
+:math:`h^* = \\eta^* - Z(x_b)`, :math:`u^* = -v^*\\cdot n`,
+:math:`c^* = \\sqrt{g h^*}` and :math:`c_\\infty = \\sqrt{g h_\\infty}`,
+:math:`h_\\infty = \\max(\\eta_\\infty(t) - Z(x_b), 0)` from the line's
+still-water level :math:`\\eta_\\infty` (a number or a time series).  The
+boundary state (:func:`riemann_state`) is
+
+* supercritical outflow, :math:`u^* > c^*`: the star state itself;
+* otherwise the outgoing invariant :math:`u + 2c = u^* + 2c^*` is kept and
+  the still-water incoming one :math:`u - 2c = -2 c_\\infty` imposed:
+
+  .. math::
+
+      c_b = \\frac{u^* + 2c^* + 2c_\\infty}{4}, \\quad h_b = c_b^2 / g, \\quad
+      u_b = \\frac{u^* + 2c^* - 2c_\\infty}{2},
+
+  tangential velocity unchanged.
+
+Depths are integrated by continuity (:mod:`parsph.physics.water`), so the
+boundary state is imposed through ghost (buffer) particles, as Vacondio et
+al.'s buffer zones: particle i of the active zone gets a mirror image
+:math:`x_g = x_i - 2 d_i n` across its nearest segment carrying the boundary
+state :math:`(\eta_b, v_b)` of its foot point, with the mirrored area
+:math:`V_g / h_g = V_i / h_i` and :math:`h_g = \max(h_b, h_i / 2)`.  The star
+state is fitted one kernel support inside the line (``STAR_DEPTH``) and
+extrapolated to it, so that it comes from the interior flow and not from the
+last particles, whose state the boundary itself sets (a fit on the last
+particles, or ghosts holding the odd extension :math:`2 f_b - f_i`, feed the
+boundary back on itself and reflect almost fully; measured in the CHANGELOG).
+Particles with a ghost have a complete kernel: the free-edge term of
+:func:`parsph.physics.water.edge_drop` is switched off for them
+(:attr:`OpenBoundaries.active`).  Still water at the line's level gives
+ghosts at that level exactly.  The ``outflow`` treatment (for a layer
+without a still-water state, e.g. soil) always keeps the star state.
+
+Particles that cross an open line are removed after the step and their volume
+is added to :attr:`OpenBoundaries.volume_out`; particles created by an inflow
+are added to :attr:`OpenBoundaries.volume_in`, so that
+``volume in domain + volume_out - volume_in = initial volume`` to round-off.
+
+Prescribed inflow (:class:`InflowLine`): a buffer of particle rows, spacing
+``dx`` (the layer spacing) along and across the line, lies behind the line
+and advances at the inflow velocity :math:`u_{in}(t)`; the buffer rows are
+ghosts carrying the imposed state :math:`(h_{in}, u_{in} n)`.  Row r sits at
+distance :math:`(A(t) - r - 1/2)\\,dx` inside the line, with
+:math:`A(t) = \\int_0^t u_{in}\\,dt / dx`; a row that crosses the line becomes
+real particles of volume :math:`h_{in} dx^d`, so the inflow discharge per unit
+width is :math:`h_{in} u_{in}`.  Global ids of created particles are
+``INFLOW_GID_BASE + k * INFLOW_GID_SPAN + r * ncols + j`` (line k, row r,
+column j): they depend only on time, never on the rank count.  The inflow
+state comes from the hydrograph: depth and discharge given, both imposed;
+depth only, :math:`u_{in}` from the interior's outgoing invariant
+:math:`u - 2c`; discharge only, :math:`h_{in}` from that invariant when the
+result is subcritical, otherwise (a dry or supercritical interior) the
+critical depth :math:`(q^2/g)^{1/3}`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from parsph.boundaries import GHOST_STRIDE
+from parsph.kernels import SUPPORT, w
+from parsph.neighbours import build_cells, neighbour_list
+
+STAR_DEPTH = 1.0  # centre of the star-state fit, in units of the reach inside the line
+STAR_LENGTH = 0.5  # fitting length of the star-state fit, in units of the reach
+OPEN_CODE = np.int64(1) << np.int64(14)  # open ghost gid = gid + (k + 1) * OPEN_CODE * stride
+INFLOW_GID_BASE = np.int64(1) << np.int64(34)  # first gid of particles created by inflows
+INFLOW_GID_SPAN = np.int64(1) << np.int64(30)  # gids reserved per inflow line
+
+
+def series_value(spec, t: float) -> float:
+    """A constant, or a time series ((t0, v0), (t1, v1), ...) interpolated linearly at ``t``."""
+    if spec is None:
+        return math.nan
+    if isinstance(spec, (int, float)):
+        return float(spec)
+    arr = np.asarray(spec, float)
+    return float(np.interp(t, arr[:, 0], arr[:, 1]))
+
+
+# ---------------------------------------------------------------------------
+# Numba operators
+# ---------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def _solve_small(M, b, k, tol):
+    """Solve ``M a = b`` (k x k, several right-hand sides) by Gaussian elimination
+    with partial pivoting, in place; returns False when a pivot is below ``tol``."""
+    for c in range(k):
+        p = c
+        for r in range(c + 1, k):
+            if abs(M[r, c]) > abs(M[p, c]):
+                p = r
+        if abs(M[p, c]) <= tol:
+            return False
+        if p != c:
+            for q in range(k):
+                M[c, q], M[p, q] = M[p, q], M[c, q]
+            for q in range(b.shape[1]):
+                b[c, q], b[p, q] = b[p, q], b[c, q]
+        for r in range(c + 1, k):
+            fac = M[r, c] / M[c, c]
+            for q in range(c, k):
+                M[r, q] -= fac * M[c, q]
+            for q in range(b.shape[1]):
+                b[r, q] -= fac * b[c, q]
+    for c in range(k - 1, -1, -1):
+        for q in range(b.shape[1]):
+            s = b[c, q]
+            for r in range(c + 1, k):
+                s -= M[c, r] * b[r, q]
+            b[c, q] = s / M[c, c]
+    return True
+
+
+@nb.njit(cache=True, parallel=True)
+def mls_linear(p, l_t, x, A, l, f, start, nbr, p_eval):
+    """Linear moving-least-squares fit of fields ``f`` (n, nf) about points ``p`` (m, d),
+    evaluated at points ``p_eval`` (m, d).
+
+    Fits :math:`f(x) \\approx a + b\\cdot(x - p_g)/l_g` minimising
+    :math:`\\sum_j w_j (f_j - a - b\\cdot\\xi_j)^2` with weights
+    :math:`w_j = A_j W(|x_j - p_g|, \\bar l)`, over the neighbours
+    ``nbr[start[g]:start[g + 1]]``, and returns the fit at ``p_eval``,
+    :math:`a + b\\cdot(p^{eval}_g - p_g)/l_g` (exact for linear fields, also for a
+    kernel truncated by a boundary), and its gradient :math:`b / l_g`.  Where the moment
+    matrix is singular (neighbours on a line) it falls back to the Shepard
+    average; ``ok[g]`` is False where there is no neighbour at all.
+    """
+    m, dim = p.shape
+    nf = f.shape[1]
+    k = dim + 1
+    out = np.full((m, nf), np.nan)
+    grad = np.zeros((m, dim, nf))
+    ok = np.zeros(m, np.bool_)
+    for g in nb.prange(m):
+        M = np.zeros((k, k))
+        b = np.zeros((k, nf))
+        xi = np.zeros(k)
+        for q in range(start[g], start[g + 1]):
+            j = nbr[q]
+            r2 = 0.0
+            xi[0] = 1.0
+            for d in range(dim):
+                dx = x[j, d] - p[g, d]
+                xi[d + 1] = dx / l_t[g]
+                r2 += dx * dx
+            wj = A[j] * w(math.sqrt(r2), 0.5 * (l_t[g] + l[j]), dim)
+            for a in range(k):
+                for c in range(k):
+                    M[a, c] += wj * xi[a] * xi[c]
+                for c in range(nf):
+                    b[a, c] += wj * xi[a] * f[j, c]
+        s0 = M[0, 0]
+        if s0 <= 0.0:
+            continue
+        ok[g] = True
+        shep = b[0, :] / s0
+        if _solve_small(M, b, k, 1e-6 * s0):
+            for c in range(nf):
+                val = b[0, c]
+                for d in range(dim):
+                    val += b[d + 1, c] * (p_eval[g, d] - p[g, d]) / l_t[g]
+                    grad[g, d, c] = b[d + 1, c] / l_t[g]
+                out[g, c] = val
+        else:
+            for c in range(nf):
+                out[g, c] = shep[c]
+    return out, grad, ok
+
+
+def riemann_state(h_star, u_star, h_inf, g, absorbing: bool = True):
+    """Boundary depth and outward normal velocity from the star state (vectorised).
+
+    Supercritical outflow (:math:`u^* > c^*`) or ``absorbing=False``: the star
+    state.  Otherwise :math:`c_b = (u^* + 2c^* + 2c_\\infty)/4`,
+    :math:`h_b = c_b^2/g`, :math:`u_b = (u^* + 2c^* - 2c_\\infty)/2`
+    (DESIGN.md section 5).
+    """
+    h_star = np.maximum(np.asarray(h_star, float), 0.0)
+    u_star = np.asarray(u_star, float)
+    c_star = np.sqrt(g * h_star)
+    c_inf = np.sqrt(g * np.maximum(np.asarray(h_inf, float), 0.0))
+    if not absorbing:
+        return h_star.copy(), u_star.copy()
+    super_out = u_star > c_star
+    c_b = np.maximum(0.25 * (u_star + 2.0 * c_star + 2.0 * c_inf), 0.0)
+    h_b = np.where(super_out, h_star, c_b * c_b / g)
+    u_b = np.where(super_out, u_star, 0.5 * (u_star + 2.0 * c_star - 2.0 * c_inf))
+    return h_b, u_b
+
+
+# ---------------------------------------------------------------------------
+# Geometry
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class Polyline:
+    """Segments of one line: start points, unit tangents, inward unit normals, lengths."""
+
+    p0: np.ndarray  # (m, dim)
+    t: np.ndarray  # (m, dim)
+    n: np.ndarray  # (m, dim)
+    length: np.ndarray  # (m,)
+
+    @classmethod
+    def from_points(cls, points, dim: int, extent) -> Polyline:
+        pts = np.asarray(points, float)
+        if dim == 1:
+            mid = 0.5 * (extent[0][0] + extent[0][1])
+            side = 1.0 if mid > pts[0, 0] else -1.0
+            return cls(pts[:1].copy(), np.zeros((1, 1)), np.array([[side]]), np.zeros(1))
+        d = pts[1:] - pts[:-1]
+        length = np.hypot(d[:, 0], d[:, 1])
+        t = d / length[:, None]
+        n = np.column_stack([-t[:, 1], t[:, 0]])
+        return cls(pts[:-1].copy(), t, n, length)
+
+    def nearest(self, x: np.ndarray, reach: float):
+        """Nearest segment of each point, its signed normal distance ``d`` (> 0 in the
+        fluid), and whether the point lies within ``reach`` of that segment's extent."""
+        if len(self.length) == 1:
+            k = np.zeros(len(x), np.int64)
+        else:
+            rel = x[:, None, :] - self.p0[None, :, :]
+            s = np.clip(np.einsum("nmd,md->nm", rel, self.t), 0.0, self.length[None, :])
+            foot = self.p0[None, :, :] + s[:, :, None] * self.t[None, :, :]
+            dist2 = np.sum((x[:, None, :] - foot) ** 2, axis=2)
+            k = np.argmin(dist2, axis=1)  # ties go to the lower-numbered segment
+        rel = x - self.p0[k]
+        d = np.sum(rel * self.n[k], axis=1)
+        if x.shape[1] == 1:
+            along = np.ones(len(x), bool)
+        else:
+            s = np.sum(rel * self.t[k], axis=1)
+            along = (s > -reach) & (s < self.length[k] + reach)
+        return k, d, along
+
+
+# ---------------------------------------------------------------------------
+# Lines
+# ---------------------------------------------------------------------------
+
+
+class OpenLine:
+    """One absorbing (or outflow) line with its still-water level ``level`` (series)."""
+
+    def __init__(self, spec, dim: int, extent, index: int):
+        self.geom = Polyline.from_points(spec.points, dim, extent)
+        self.level = spec.level
+        self.absorbing = getattr(spec, "treatment", "absorbing") == "absorbing"
+        self.code = (np.int64(index) + 1) * OPEN_CODE * GHOST_STRIDE
+
+
+class InflowLine:
+    """A prescribed inflow: a depth and/or discharge hydrograph on a line, fed by a buffer."""
+
+    def __init__(self, spec, dim: int, extent, index: int, spacing: float, l_factor: float):
+        self.geom = Polyline.from_points(spec.points, dim, extent)
+        self.depth = spec.depth
+        self.discharge = spec.discharge
+        self.dx = spacing
+        self.dim = dim
+        self.l_factor = l_factor
+        if dim == 1:
+            self.ncol = np.ones(1, np.int64)
+            self.dxt = np.ones(1)
+        else:
+            self.ncol = np.maximum(np.rint(self.geom.length / spacing), 1).astype(np.int64)
+            self.dxt = self.geom.length / self.ncol
+        self.ncols = int(self.ncol.sum())
+        # one buffer column per (segment, j): foot point, inward normal, width
+        seg = np.repeat(np.arange(len(self.ncol)), self.ncol)
+        j = np.concatenate([np.arange(c) for c in self.ncol])
+        self.col_foot = self.geom.p0[seg] + ((j + 0.5) * self.dxt[seg])[:, None] * self.geom.t[seg]
+        self.col_n = self.geom.n[seg]
+        self.col_area = self.dx * self.dxt[seg] if dim == 2 else np.full(self.ncols, self.dx)
+        self.gid0 = INFLOW_GID_BASE + np.int64(index) * INFLOW_GID_SPAN
+        self.advance = 0.0  # A(t): rows advanced, in units of dx
+        self.rows_made = 0
+        self.state_t = math.nan
+        self.h_in = 0.0
+        self.u_in = 0.0
+
+    def rows_range(self, reach: float) -> range:
+        """Buffer rows behind the line, within ``reach`` of it (not yet real)."""
+        last = int(math.floor(self.advance - 0.5 + reach / self.dx)) + 1
+        return range(self.rows_made, max(last, self.rows_made))
+
+    def row_distance(self, r: int) -> float:
+        return (self.advance - r - 0.5) * self.dx
+
+
+# ---------------------------------------------------------------------------
+# All open boundaries of one layer
+# ---------------------------------------------------------------------------
+
+
+class OpenBoundaries:
+    """Open lines and inflows of one layer: ghosts, removal, creation and a volume budget.
+
+    Parameters
+    ----------
+    lines, inflows : sequences of scene specs (``parsph.scene.OpenLine``, ``Inflow``)
+    dim, extent : the scene's dimension and terrain extent
+    elevation : callable, terrain elevation at (n, dim) positions
+    g : gravity
+    spacing, l_factor, depth_floor : the layer's particle spacing and numerics
+    """
+
+    def __init__(
+        self,
+        lines,
+        inflows,
+        dim: int,
+        extent,
+        elevation,
+        g: float,
+        spacing: float,
+        l_factor: float,
+        depth_floor: float = 1e-6,
+    ):
+        self.dim = dim
+        self.elevation = elevation
+        self.g = g
+        self.depth_floor = depth_floor
+        self.lines = [OpenLine(s, dim, extent, k) for k, s in enumerate(lines)]
+        self.inflows = [
+            InflowLine(s, dim, extent, k, spacing, l_factor) for k, s in enumerate(inflows)
+        ]
+        self.active = np.zeros(0, bool)  # owned particles given a ghost by the last with_ghosts
+        self._out_parts: list[float] = []
+        self._in_parts: list[float] = []
+
+    def __bool__(self) -> bool:
+        return bool(self.lines or self.inflows)
+
+    @property
+    def volume_out(self) -> float:
+        """Volume (local to this rank) removed through open lines so far."""
+        return math.fsum(self._out_parts)
+
+    @property
+    def volume_in(self) -> float:
+        """Volume (local to this rank) created by inflows so far."""
+        return math.fsum(self._in_parts)
+
+    # -------------------------------------------------------------- star state
+    def star(self, fields, pts: np.ndarray, reach: float, inward=None):
+        """MLS fit of (eta, v) of ``fields`` at ``pts``: (eta*, v*, gradients (m, d, 1 + d), ok).
+
+        The fit is centred ``STAR_DEPTH * reach`` inside the line along ``inward``
+        (unit normals, one per point) with fitting length ``STAR_LENGTH * reach``
+        and extrapolated linearly to the line, so that the star state comes from
+        the interior and not from the last particles, whose state the boundary
+        itself sets.
+        """
+        m = len(pts)
+        if m == 0 or len(fields["x"]) == 0:
+            nan = np.full(m, np.nan)
+            grad = np.zeros((m, self.dim, 1 + self.dim))
+            return nan, np.full((m, self.dim), np.nan), grad, nan > 0
+        x = fields["x"]
+        if inward is None:
+            centre = pts
+            lt = np.full(m, reach / SUPPORT)
+        else:
+            centre = pts + STAR_DEPTH * reach * inward
+            lt = np.full(m, STAR_LENGTH * reach)
+        l_max = float(fields["l"].max())
+        cell = SUPPORT * 0.5 * (float(lt.max()) + l_max) * (1.0 + 1e-12)
+        cells = build_cells(x, fields["gid"], np.zeros(self.dim), cell)
+        start, nbr = neighbour_list(centre, lt, x, fields["l"], cells, exclude_self=False)
+        f = np.column_stack([fields["eta"], fields["v"]])
+        area = fields["V"] / np.maximum(fields["h"], self.depth_floor)
+        out, grad, ok = mls_linear(centre, lt, x, area, fields["l"], f, start, nbr, pts)
+        return out[:, 0], out[:, 1:], grad, ok
+
+    # -------------------------------------------------------------- ghosts
+    def with_ghosts(self, own: dict, reach: float, t: float) -> tuple[dict, float]:
+        """``own`` followed by the open-line ghosts and the inflow buffers; the pair reach.
+
+        Owned particles stay first.  Walls may mirror the result again (corners).
+        """
+        parts = [own]
+        self.active = np.zeros(len(own["x"]), bool)
+        for line in self.lines:
+            g = self._line_ghosts(line, own, reach, t)
+            if g is not None:
+                parts.append(g)
+        for inf in self.inflows:
+            self._inflow_state(inf, own, reach, t)
+            r_in = max(reach, SUPPORT * inf.l_factor * inf.dx)
+            g = self._buffer(inf, own, r_in)
+            if g is not None:
+                parts.append(g)
+                reach = max(reach, SUPPORT * float(g["l"].max()))
+        if len(parts) == 1:
+            return own, reach
+        return {key: np.concatenate([p[key] for p in parts]) for key in own}, reach
+
+    def _line_ghosts(self, line: OpenLine, own: dict, reach: float, t: float):
+        x = own["x"]
+        if len(x) == 0:
+            return None
+        k, d, along = line.geom.nearest(x, reach)
+        sel = np.nonzero((d >= 0.0) & (d < reach) & along)[0]
+        if len(sel) == 0:
+            return None
+        self.active[sel] = True
+        n = line.geom.n[k[sel]]
+        foot = x[sel] - d[sel, None] * n
+        near = np.nonzero(line.geom.nearest(x, 3.0 * reach)[1] < 3.0 * reach)[0]
+        src = {key: own[key][near] for key in ("x", "gid", "l", "eta", "v", "V", "h")}
+        eta_s, v_s, _, ok = self.star(src, foot, reach, n)
+        src_i = {key: a[sel] for key, a in own.items()}
+        eta_s = np.where(ok, eta_s, src_i["eta"])
+        v_s = np.where(ok[:, None], v_s, src_i["v"])
+        z_b = self.elevation(foot)
+        h_s = np.maximum(eta_s - z_b, 0.0)
+        u_s = -np.sum(v_s * n, axis=1)
+        h_inf = np.maximum(series_value(line.level, t) - z_b, 0.0)
+        h_b, u_b = riemann_state(h_s, u_s, h_inf, self.g, line.absorbing)
+        v_b = v_s + (u_s - u_b)[:, None] * n
+        eta_b = z_b + h_b
+        g = {key: a.copy() for key, a in src_i.items()}
+        g["x"] = src_i["x"] - 2.0 * d[sel, None] * n
+        g["eta"] = eta_b
+        g["v"] = v_b
+        g["h"] = np.maximum(h_b, 0.5 * src_i["h"])
+        g["V"] = src_i["V"] * (g["h"] / src_i["h"])
+        g["gid"] = src_i["gid"] + line.code
+        return g
+
+    def _inflow_state(self, inf: InflowLine, own: dict, reach: float, t: float) -> None:
+        """Set (h_in, u_in) of ``inf`` at ``t`` (once per time: a buffer is fixed in a step)."""
+        if inf.state_t == t:
+            return
+        g = self.g
+        h_set = series_value(inf.depth, t)
+        q_set = series_value(inf.discharge, t)
+        need_star = math.isnan(h_set) or math.isnan(q_set)
+        r_star = math.nan
+        if need_star and len(own["x"]):
+            mid = inf.col_foot[len(inf.col_foot) // 2 : len(inf.col_foot) // 2 + 1]
+            eta_s, v_s, _, ok = self.star(own, mid, max(reach, 1e-300), inf.col_n[:1])
+            if ok[0]:
+                h_s = max(float(eta_s[0] - self.elevation(mid)[0]), 0.0)
+                if h_s > self.depth_floor:
+                    u_s = float(v_s[0] @ inf.col_n[len(inf.col_foot) // 2])
+                    r_star = u_s - 2.0 * math.sqrt(g * h_s)  # outgoing invariant u - 2c
+        if not math.isnan(h_set) and not math.isnan(q_set):
+            h, u = h_set, q_set / max(h_set, self.depth_floor)
+        elif not math.isnan(h_set):
+            c = math.sqrt(g * h_set)
+            u = r_star + 2.0 * c if not math.isnan(r_star) else c
+            h = h_set
+        else:
+            h = _depth_from_invariant(q_set, r_star, g)
+            u = q_set / h
+        inf.h_in, inf.u_in = h, max(u, 0.0)
+        inf.state_t = t
+
+    def _buffer(self, inf: InflowLine, own: dict, reach: float):
+        rows = inf.rows_range(reach)
+        if len(rows) == 0 or inf.h_in <= 0.0:
+            return None
+        nr = len(rows)
+        dist = np.array([inf.row_distance(r) for r in rows])
+        x = (inf.col_foot[None, :, :] + dist[:, None, None] * inf.col_n[None, :, :]).reshape(
+            -1, self.dim
+        )
+        V = np.tile(inf.h_in * inf.col_area, nr)
+        h = np.full(len(V), inf.h_in)
+        rr = np.repeat(np.asarray(rows, np.int64), inf.ncols)
+        gid = inf.gid0 + rr * inf.ncols + np.tile(np.arange(inf.ncols, dtype=np.int64), nr)
+        out = {
+            "gid": gid + OPEN_CODE * GHOST_STRIDE * np.int64(1 + len(self.lines) + 64),
+            "x": x,
+            "v": np.tile(inf.u_in * inf.col_n, (nr, 1)),
+            "h": h,
+            "V": V,
+            "l": inf.l_factor * (V / h) ** (1.0 / self.dim),
+            "eta": self.elevation(x) + h,
+        }
+        for key in own:
+            if key not in out:
+                out[key] = np.zeros((len(V),) + own[key].shape[1:], own[key].dtype)
+        return out
+
+    # -------------------------------------------------------------- after a step
+    def time_scale(self) -> float:
+        """Smallest l / (c + |u|) of the inflow buffers (for the CFL step), inf if none."""
+        ts = math.inf
+        for inf in self.inflows:
+            if inf.h_in > 0.0:
+                c = math.sqrt(self.g * inf.h_in)
+                ts = min(ts, inf.l_factor * inf.dx / (c + inf.u_in))
+        return ts
+
+    def after_step(self, layer, t: float, dt: float, owns=None) -> None:
+        """Remove particles that left through an open (or behind an inflow) line and
+        create the inflow rows that crossed their line during the step ``[t, t + dt]``.
+
+        ``owns(x)`` says which new positions this rank owns (default: all).
+        """
+        x = layer.x
+        gone = np.zeros(layer.n, bool)
+        for geom in [ln.geom for ln in self.lines] + [inf.geom for inf in self.inflows]:
+            if layer.n == 0:
+                break
+            _, d, along = geom.nearest(x, 0.0)
+            gone |= (d < 0.0) & along
+        if gone.any():
+            self._out_parts.append(math.fsum(layer.V[gone]))
+            layer.take(np.nonzero(~gone)[0])
+        for inf in self.inflows:
+            if inf.h_in <= 0.0 or inf.state_t != t:
+                continue
+            inf.advance += inf.u_in * dt / inf.dx
+            last = int(math.floor(inf.advance - 0.5))  # rows r <= A - 1/2 are inside
+            rows = range(inf.rows_made, last + 1)
+            if len(rows) == 0:
+                continue
+            nr = len(rows)
+            dist = np.array([inf.row_distance(r) for r in rows])
+            xn = (inf.col_foot[None, :, :] + dist[:, None, None] * inf.col_n[None, :, :]).reshape(
+                -1, self.dim
+            )
+            rr = np.repeat(np.asarray(rows, np.int64), inf.ncols)
+            gid = inf.gid0 + rr * inf.ncols + np.tile(np.arange(inf.ncols, dtype=np.int64), nr)
+            V = np.tile(inf.h_in * inf.col_area, nr)
+            mine = np.ones(len(V), bool) if owns is None else np.asarray(owns(xn), bool)
+            new = {
+                "gid": gid[mine],
+                "x": xn[mine],
+                "v": np.tile(inf.u_in * inf.col_n, (nr, 1))[mine],
+                "h": np.full(len(V), inf.h_in)[mine],
+                "V": V[mine],
+            }
+            if mine.any():
+                self._in_parts.append(math.fsum(new["V"]))
+                for key, a in layer.arrays().items():
+                    setattr(layer, key, np.ascontiguousarray(np.concatenate([a, new[key]])))
+            inf.rows_made = last + 1
+
+
+def _depth_from_invariant(q: float, r_star: float, g: float) -> float:
+    """Depth for discharge ``q`` per unit width at an inflow.
+
+    Subcritical solution of :math:`q/h - 2\\sqrt{g h} = R^-` (the interior's
+    outgoing invariant) when it exists and is subcritical, else the critical
+    depth :math:`(q^2/g)^{1/3}`.
+    """
+    h_c = (q * q / g) ** (1.0 / 3.0)
+    if math.isnan(r_star) or q <= 0.0:
+        return h_c
+    lo, hi = h_c, max(h_c, 1.0)
+    f = lambda h: q / h - 2.0 * math.sqrt(g * h) - r_star  # noqa: E731  decreasing in h
+    if f(lo) < 0.0:  # the root is supercritical: the interior cannot set the depth
+        return h_c
+    while f(hi) > 0.0:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if f(mid) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-14 * hi:
+            break
+    return 0.5 * (lo + hi)

@@ -1,0 +1,554 @@
+"""Open-boundary scenes: waves leaving through absorbing lines, still water, inflow.
+
+``reflection-1d`` (flat bed, still depth h0 = 1 m, channel [0, 45] m, both
+ends open at level 1 m), by ``params.case``:
+
+* ``pulse``: a right-going simple wave (Gaussian, amplitude 5 % of the depth,
+  half-width 3 m, centred at x = 15 m; u = 2 (sqrt(g h) - sqrt(g h0))) runs
+  into the open right end.  A gauge at x = 30 m records the incident crest
+  (before the crest reaches the end, t < 9.6 s) and then any reflected signal.
+  ``reflection_coefficient`` = max |eta - h0| after / max (eta - h0) before.
+  A companion run of the same scene with a wall at the right end is stepped
+  alongside (``wall_reflection_coefficient``), and ``reflection.png`` shows
+  both gauge signals.
+* ``bore``: a Stoker dam break (h = 1 m on [0, 10] m against a wall at x = 0,
+  0.1 m beyond, open right end at x = 30 m, level 0.1 m): the bore
+  (Froude 1.26 behind it) leaves supercritically.  A companion run in a
+  channel twice as long is the reference: ``reflection_coefficient`` =
+  max over the run of |eta - eta_ref| at gauges 2 m and 0.5 m before the end,
+  over the bore height at the first gauge (nothing may propagate upstream or
+  pile up at the line).
+* ``still``: still water, both ends open, 100 s: ``level_change_max`` (m,
+  largest |eta - h0| over particles and time) and ``volume_change_rel``.
+
+``reflection-2d`` (2D, flat bed, depth 1 m), by ``params.case``:
+
+* ``line45``: a radially spreading Gaussian hump (amplitude 0.05 m, half-width
+  1 m) released at rest at (6, 6) in the square [0, 16]^2 cut by an open line
+  x + y = 20 at 45 deg to the particle lattice (the other sides open too).  A
+  gauge on the diagonal between source and line records the incident and the
+  reflected signal; a companion run with the 45 deg line as a wall is stepped
+  alongside.
+* ``curved``: the same hump at the centre of a disc of radius 8 m whose
+  whole rim is one curved open polyline (96 segments).
+* ``still``: a basin at rest over a bump (level 0.5 m), open lines at x = 0
+  and x = 10 m meeting walls at y = 0 and y = 4 m at the corners, 100 s.
+
+``inflow-channel``: constant discharge q into an empty 1D channel of slope
+S, Manning n, from an inflow at x = 0 to an open outflow at the lower end;
+steady depth and discharge at a gauge are compared with normal flow,
+h_n = (q n / sqrt(S))^(3/5).
+
+Every scene reports ``volume_budget_error_rel`` = |V_domain + V_out - V_in - V0|
+/ (V0 + V_in) (must be <= 1e-12).
+
+Run::
+
+    parsph run reflection-1d
+    parsph run reflection-1d --set params.case=bore
+    parsph run reflection-2d --set params.case=curved
+    parsph run inflow-channel
+
+About 10 s (1D), 1-3 min (2D) on a laptop core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from parsph.scenes import BuiltinScene
+
+G = 9.81
+
+
+def volume_budget(sim) -> dict:
+    """Volume in the domain, out and in, and the relative budget error (global)."""
+    v_dom = sim.seam.sum(math.fsum(sim.water.V))
+    v_out = sim.seam.sum(sim.open.volume_out)
+    v_in = sim.seam.sum(sim.open.volume_in)
+    v0 = sim.volume0
+    err = abs((v_dom + v_out) - (v_in + v0)) / max(v0 + v_in, 1e-300)
+    return {"volume_domain": v_dom, "volume_out": v_out, "volume_in": v_in, "error_rel": err}
+
+
+class Companion:
+    """A second simulation stepped alongside the main one to the same times."""
+
+    def __init__(self, scene_dict: dict):
+        from parsph.scene_io import scene_from_dict
+        from parsph.simulation import Simulation
+
+        self.sim = Simulation(scene_from_dict(scene_dict))
+
+    def advance(self, t: float) -> None:
+        while self.sim.t < t:
+            self.sim.step(t)
+
+
+def _gauge_eta(sim, pts) -> np.ndarray:
+    return sim.sample(np.asarray(pts, float))[:, 0]
+
+
+class _OpenScene(BuiltinScene):
+    """Shared monitoring: gauge series of the run and of its companion."""
+
+    gauge_names: tuple[str, ...] = ()
+
+    def companion(self, p) -> dict | None:
+        return None
+
+    def start(self, sim):
+        p = self.params(dict(sim.scene.params))
+        state = {"volume0": sim.volume(), "p": p, "t": [], "eta": [], "eta_c": []}
+        comp = self.companion(p)
+        state["comp"] = Companion(comp) if comp is not None else None
+        state["gauges"] = [list(g.position) for g in sim.scene.gauges]
+        state["level0"] = p.get("h0", 0.0)
+        state["level_dev"] = 0.0
+        self.on_step(sim, state)
+        return state
+
+    def on_step(self, sim, state):
+        if not state["gauges"]:
+            return
+        state["t"].append(sim.t)
+        state["eta"].append(_gauge_eta(sim, state["gauges"]))
+        if state["comp"] is not None:
+            state["comp"].advance(sim.t)
+            state["eta_c"].append(_gauge_eta(state["comp"].sim, state["gauges"]))
+
+    def series(self, state):
+        t = np.asarray(state["t"])
+        eta = np.asarray(state["eta"])
+        eta_c = np.asarray(state["eta_c"]) if state["eta_c"] else None
+        return t, eta, eta_c
+
+    def plot(self, sim, out_dir):
+        paths = super().plot(sim, out_dir)
+        state = getattr(self, "_last_state", None)
+        if state is None or not state["t"]:
+            return paths
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        t, eta, eta_c = self.series(state)
+        fig, ax = plt.subplots(figsize=(8, 4))
+        lvl = state["level0"]
+        ax.plot(t, eta[:, 0] - lvl, label=f"{self.label_main} (gauge {self.gauge_names[0]})")
+        if eta_c is not None:
+            ax.plot(t, eta_c[:, 0] - lvl, "--", label=self.label_comp)
+        if "t_split" in state:
+            ax.axvline(state["t_split"], color="0.6", lw=0.8)
+            ax.text(state["t_split"], ax.get_ylim()[1], " reflected ->", va="top", fontsize=8)
+            ax.text(state["t_split"], ax.get_ylim()[1], "<- incident ", va="top", ha="right",
+                    fontsize=8)  # fmt: skip
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("surface elevation eta - level (m)")
+        ax.set_title(f"{self.name} ({state['p']['case']}): incident and reflected signal")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        path = out_dir / "reflection.png"
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        return paths + [path]
+
+    label_main = "open boundary"
+    label_comp = "wall"
+
+
+# ---------------------------------------------------------------------------
+# 1D
+# ---------------------------------------------------------------------------
+
+
+class Reflection1D(_OpenScene):
+    name = "reflection-1d"
+    summary = "waves leaving through an open end (pulse, supercritical bore, still water), 1D"
+    defaults = {
+        "case": "pulse",
+        "end": "open",
+        "spacing": 0.05,
+        "h0": 1.0,
+        "amplitude": 0.05,
+        "width": 3.0,
+        "compare": True,
+        "t_still": 100.0,
+    }
+    gauge_names = ("G1", "G2")
+
+    def scene_dict(self, p):
+        case = p["case"]
+        h0 = p["h0"]
+        if case == "pulse":
+            L, x0, xg = 45.0, 15.0, 30.0
+            c0 = math.sqrt(G * h0)
+            eta = f"{p['amplitude']}*exp(-((x-{x0})/{p['width']})**2)"
+            depth = f"{h0} + {eta}"
+            vel = f"2*(sqrt({G}*({depth})) - {c0!r})"
+            regions = [{"kind": "all", "depth": depth, "velocity": [vel]}]
+            right = (
+                {"walls": [{"points": [[L]]}]}
+                if p["end"] == "wall"
+                else {"open": [{"points": [[L]], "level": h0}]}
+            )
+            t_end = (L - x0) / c0 + (L - xg) / c0 + 2.5 * p["width"] / c0
+            d = {
+                "terrain": {"extent": [[0.0, L]], "expr": "0"},
+                "water": {"spacing": p["spacing"], "regions": regions},
+                "open": [{"points": [[0.0]], "level": h0}] + right.get("open", []),
+                "walls": right.get("walls", []),
+                "gauges": [{"name": "G1", "position": [xg]}],
+            }
+        elif case == "bore":
+            L = 60.0 if p["end"] == "long" else 30.0
+            regions = [
+                {"kind": "box", "lo": [0.0], "hi": [10.0], "depth": h0},
+                {"kind": "all", "depth": 0.1 * h0},
+            ]
+            d = {
+                "terrain": {"extent": [[0.0, L]], "expr": "0"},
+                "water": {"spacing": p["spacing"], "regions": regions},
+                "walls": [{"points": [[0.0]]}],
+                "open": [{"points": [[L]], "level": 0.1 * h0}],
+                "gauges": [
+                    {"name": "G1", "position": [28.0]},
+                    {"name": "G2", "position": [29.5]},
+                ],
+            }
+            t_end = 12.0
+        elif case == "still":
+            L = 20.0
+            d = {
+                "terrain": {"extent": [[0.0, L]], "expr": "0.2*exp(-(x-10)**2)"},
+                "water": {"spacing": p["spacing"], "regions": [{"kind": "all", "level": h0}]},
+                "open": [{"points": [[0.0]], "level": h0}, {"points": [[L]], "level": h0}],
+            }
+            t_end = p["t_still"]
+        else:
+            from parsph.scene import SceneError
+
+            raise SceneError("params.case", f"unknown case '{case}' (pulse, bore, still)")
+        d["scene"] = {"name": self.name, "dim": 1, "t_end": t_end}
+        d["params"] = {k: v for k, v in p.items()}
+        return d
+
+    def companion(self, p):
+        if not p["compare"] or p["case"] == "still":
+            return None
+        q = dict(p, compare=False, end="wall" if p["case"] == "pulse" else "long")
+        return self.scene_dict(q)
+
+    def start(self, sim):
+        state = super().start(sim)
+        p = state["p"]
+        if p["case"] == "pulse":
+            c0 = math.sqrt(G * p["h0"])
+            state["t_split"] = (45.0 - 15.0) / c0
+        if p["case"] == "bore":
+            self.label_main, self.label_comp = "open end at x = 30 m", "reference: channel 60 m"
+        else:
+            self.label_main, self.label_comp = "open end", "wall"
+        return state
+
+    def on_step(self, sim, state):
+        super().on_step(sim, state)
+        lay = sim.water
+        if state["p"]["case"] == "still" and lay.n:
+            dev = float(np.abs(lay.h + sim.elevation(lay.x) - state["p"]["h0"]).max())
+            state["level_dev"] = max(state["level_dev"], sim.seam.max(dev))
+
+    def metrics(self, sim, state):
+        self._last_state = state
+        p = state["p"]
+        bud = volume_budget(sim)
+        m = {"volume_budget_error_rel": bud["error_rel"], "volume_out": bud["volume_out"]}
+        ref = {"volume_budget_error_rel": {"max": 1e-12}}
+        t, eta, eta_c = self.series(state)
+        if p["case"] == "pulse":
+            rc, inc, refl = _window_reflection(t, eta[:, 0] - p["h0"], state["t_split"])
+            m.update(reflection_coefficient=rc, incident_amplitude=inc, reflected_amplitude=refl)
+            if p["end"] == "open":
+                ref["reflection_coefficient"] = {"max": 0.03}
+            else:
+                ref["reflection_coefficient"] = {"min": 0.9}
+            if eta_c is not None:
+                m["wall_reflection_coefficient"] = _window_reflection(
+                    t, eta_c[:, 0] - p["h0"], state["t_split"]
+                )[0]
+                ref["wall_reflection_coefficient"] = {"min": 0.9}
+        elif p["case"] == "bore":
+            if eta_c is not None:
+                height = float(np.nanmax(eta_c[:, 0]) - 0.1 * p["h0"])
+                dev = np.nanmax(np.abs(eta - eta_c), axis=0)
+                m.update(
+                    reflection_coefficient=float(dev.max() / height),
+                    deviation_G1=float(dev[0]),
+                    deviation_G2=float(dev[1]),
+                    bore_height=height,
+                )
+                ref["reflection_coefficient"] = {"max": 0.03}
+        else:
+            m.update(
+                level_change_max=state["level_dev"],
+                volume_change_rel=abs(bud["volume_domain"] - sim.volume0) / sim.volume0,
+            )
+            ref.update(level_change_max={"max": 1e-3}, volume_change_rel={"max": 1e-4})
+        return m, ref
+
+
+def _window_reflection(t, signal, t_split):
+    inc = float(np.nanmax(signal[t < t_split]))
+    refl = float(np.nanmax(np.abs(signal[t >= t_split])))
+    return refl / inc, inc, refl
+
+
+# ---------------------------------------------------------------------------
+# 2D
+# ---------------------------------------------------------------------------
+
+
+def _circle(c, r, n):
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    a[-1] = 0.0
+    return [[c[0] + r * math.cos(t), c[1] + r * math.sin(t)] for t in a]
+
+
+class Reflection2D(_OpenScene):
+    name = "reflection-2d"
+    summary = "radial wave through a 45 deg open line or a curved open line; still basin, 2D"
+    defaults = {
+        "case": "line45",
+        "end": "open",
+        "spacing": 0.1,
+        "h0": 1.0,
+        "amplitude": 0.05,
+        "width": 1.0,
+        "compare": True,
+        "t_still": 100.0,
+        "segments": 96,
+    }
+    gauge_names = ("G1",)
+
+    def scene_dict(self, p):
+        case, h0 = p["case"], p["h0"]
+        hump = f"{h0} + {p['amplitude']}*exp(-((x-XC)**2 + (y-YC)**2)/{p['width']}**2)"
+        if case == "line45":
+            xc = yc = 6.0
+            d = {
+                "terrain": {"extent": [[0.0, 16.0], [0.0, 16.0]], "expr": "0"},
+                "water": {
+                    "spacing": p["spacing"],
+                    "regions": [
+                        {
+                            "kind": "polygon",
+                            "vertices": [[0, 0], [16, 0], [16, 4], [4, 16], [0, 16]],
+                            "depth": hump.replace("XC", str(xc)).replace("YC", str(yc)),
+                        }
+                    ],
+                },
+                "gauges": [{"name": "G1", "position": [8.5, 8.5]}],
+            }
+            diag = [[16.0, 4.0], [4.0, 16.0]]
+            sides = [
+                [[0.0, 16.0], [0.0, 0.0]],
+                [[0.0, 0.0], [16.0, 0.0]],
+                [[16.0, 0.0], [16.0, 4.0]],
+                [[4.0, 16.0], [0.0, 16.0]],
+            ]
+            lines = [{"points": s, "level": h0} for s in sides]
+            if p["end"] == "wall":
+                d["walls"] = [{"points": diag}]
+            else:
+                lines.append({"points": diag, "level": h0})
+            d["open"] = lines
+            c0 = math.sqrt(G * h0)
+            dist_line = (20.0 - 12.0) / math.sqrt(2.0)  # source to the 45 deg line
+            dist_g = dist_line - math.hypot(2.5, 2.5)
+            t_end = (dist_line + dist_g + 3.0 * p["width"]) / c0
+        elif case == "curved":
+            R = 8.0
+            d = {
+                "terrain": {"extent": [[0.0, 16.0], [0.0, 16.0]], "expr": "0"},
+                "water": {
+                    "spacing": p["spacing"],
+                    "regions": [
+                        {
+                            "kind": "circle",
+                            "center": [8.0, 8.0],
+                            "radius": R - 1e-9,
+                            "depth": hump.replace("XC", "8.0").replace("YC", "8.0"),
+                        }
+                    ],
+                },
+                "gauges": [{"name": "G1", "position": [8.0 + 0.6 * R, 8.0]}],
+            }
+            ring = _circle((8.0, 8.0), R, p["segments"])
+            key = "walls" if p["end"] == "wall" else "open"
+            d[key] = [{"points": ring, "level": h0} if key == "open" else {"points": ring}]
+            c0 = math.sqrt(G * h0)
+            t_end = (R + 0.4 * R + 3.0 * p["width"]) / c0
+        elif case == "still":
+            d = {
+                "terrain": {
+                    "extent": [[0.0, 10.0], [0.0, 4.0]],
+                    "expr": "0.1*exp(-((x-5)**2 + (y-2)**2)) + 0.02*x",
+                },
+                "water": {
+                    "spacing": p["spacing"],
+                    "regions": [{"kind": "all", "level": 0.5}],
+                },
+                "walls": [
+                    {"points": [[0.0, 0.0], [10.0, 0.0]]},
+                    {"points": [[10.0, 4.0], [0.0, 4.0]]},
+                ],
+                "open": [
+                    {"points": [[10.0, 0.0], [10.0, 4.0]], "level": 0.5},
+                    {"points": [[0.0, 4.0], [0.0, 0.0]], "level": 0.5},
+                ],
+            }
+            t_end = p["t_still"]
+        else:
+            from parsph.scene import SceneError
+
+            raise SceneError("params.case", f"unknown case '{case}' (line45, curved, still)")
+        d["scene"] = {"name": self.name, "dim": 2, "t_end": t_end}
+        d["params"] = dict(p)
+        return d
+
+    def companion(self, p):
+        if not p["compare"] or p["case"] == "still":
+            return None
+        return self.scene_dict(dict(p, compare=False, end="wall"))
+
+    def start(self, sim):
+        state = super().start(sim)
+        p = state["p"]
+        state["level0"] = p["h0"] if p["case"] != "still" else 0.5
+        c0 = math.sqrt(G * p["h0"])
+        if p["case"] == "line45":
+            state["t_split"] = (20.0 - 12.0) / math.sqrt(2.0) / c0
+        elif p["case"] == "curved":
+            state["t_split"] = 8.0 / c0
+        return state
+
+    def on_step(self, sim, state):
+        super().on_step(sim, state)
+        lay = sim.water
+        if state["p"]["case"] == "still" and lay.n:
+            dev = float(np.abs(lay.h + sim.elevation(lay.x) - 0.5).max())
+            state["level_dev"] = max(state["level_dev"], sim.seam.max(dev))
+
+    def metrics(self, sim, state):
+        self._last_state = state
+        p = state["p"]
+        bud = volume_budget(sim)
+        m = {"volume_budget_error_rel": bud["error_rel"], "volume_out": bud["volume_out"]}
+        ref = {"volume_budget_error_rel": {"max": 1e-12}}
+        t, eta, eta_c = self.series(state)
+        if p["case"] in ("line45", "curved"):
+            rc, inc, refl = _window_reflection(t, eta[:, 0] - p["h0"], state["t_split"])
+            m.update(reflection_coefficient=rc, incident_amplitude=inc, reflected_amplitude=refl)
+            ref["reflection_coefficient"] = {"max": 0.05} if p["end"] == "open" else {"min": 0.9}
+            if eta_c is not None:
+                m["wall_reflection_coefficient"] = _window_reflection(
+                    t, eta_c[:, 0] - p["h0"], state["t_split"]
+                )[0]
+        else:
+            m.update(
+                level_change_max=state["level_dev"],
+                volume_change_rel=abs(bud["volume_domain"] - sim.volume0) / sim.volume0,
+            )
+            ref.update(level_change_max={"max": 1e-3}, volume_change_rel={"max": 1e-4})
+        return m, ref
+
+
+# ---------------------------------------------------------------------------
+# Inflow
+# ---------------------------------------------------------------------------
+
+
+class InflowChannel(_OpenScene):
+    name = "inflow-channel"
+    summary = "constant discharge into an empty sloping channel: normal depth and discharge"
+    defaults = {
+        "discharge": 0.1,
+        "slope": 0.05,
+        "manning": 0.03,
+        "length": 20.0,
+        "spacing": 0.01,
+        "t_end": 30.0,
+        "gauge": 12.0,
+        "compare": False,
+    }
+    gauge_names = ("G1",)
+
+    def normal_depth(self, p) -> float:
+        return (p["discharge"] * p["manning"] / math.sqrt(p["slope"])) ** 0.6
+
+    def scene_dict(self, p):
+        L = p["length"]
+        return {
+            "scene": {"name": self.name, "dim": 1, "t_end": p["t_end"]},
+            "terrain": {"extent": [[0.0, L]], "expr": f"{p['slope']}*({L} - x)"},
+            "water": {
+                "spacing": p["spacing"],
+                "manning": p["manning"],
+                "regions": [{"kind": "all", "depth": 0.0}],
+            },
+            "inflow": [{"points": [[0.0]], "discharge": p["discharge"]}],
+            "open": [{"points": [[L]], "level": 0.0}],
+            "gauges": [{"name": "G1", "position": [p["gauge"]]}],
+            "params": dict(p),
+        }
+
+    def start(self, sim):
+        state = super().start(sim)
+        state["q"] = []
+        return state
+
+    def on_step(self, sim, state):
+        if not state["gauges"]:
+            return
+        s = sim.sample(np.asarray(state["gauges"], float))[0]
+        state["t"].append(sim.t)
+        state["eta"].append(s[:1])
+        state["q"].append(s[1] * s[2] if np.isfinite(s[1]) else np.nan)
+        state.setdefault("h", []).append(s[1])
+
+    def metrics(self, sim, state):
+        self._last_state = state
+        p = state["p"]
+        bud = volume_budget(sim)
+        t = np.asarray(state["t"])
+        late = t >= t[-1] - 0.2 * p["t_end"]
+        h = float(np.nanmean(np.asarray(state["h"])[late]))
+        q = float(np.nanmean(np.asarray(state["q"])[late]))
+        hn = self.normal_depth(p)
+        m = {
+            "volume_budget_error_rel": bud["error_rel"],
+            "depth_gauge": h,
+            "normal_depth": hn,
+            "depth_error_rel": abs(h - hn) / hn,
+            "discharge_gauge": q,
+            "discharge_error_rel": abs(q - p["discharge"]) / p["discharge"],
+            "volume_in": bud["volume_in"],
+            "volume_out": bud["volume_out"],
+        }
+        ref = {
+            "volume_budget_error_rel": {"max": 1e-12},
+            "depth_error_rel": {"max": 0.02},
+            "discharge_error_rel": {"max": 0.02},
+        }
+        return m, ref
+
+    def plot(self, sim, out_dir):
+        return BuiltinScene.plot(self, sim, out_dir)
+
+
+__all__ = ["InflowChannel", "Reflection1D", "Reflection2D", "volume_budget", "dataclasses"]
