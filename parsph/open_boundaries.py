@@ -33,8 +33,8 @@ Depths are integrated by continuity (:mod:`parsph.physics.water`), so the
 boundary state is imposed through ghost (buffer) particles, as Vacondio et
 al.'s buffer zones: particle i of the active zone gets a mirror image
 :math:`x_g = x_i - 2 d_i n` across its nearest segment carrying the boundary
-state :math:`(\eta_b, v_b)` of its foot point, with the mirrored area
-:math:`V_g / h_g = V_i / h_i` and :math:`h_g = \max(h_b, h_i / 2)`.  The star
+state :math:`(\\eta_b, v_b)` of its foot point, with the mirrored area
+:math:`V_g / h_g = V_i / h_i` and :math:`h_g = \\max(h_b, h_i / 2)`.  The star
 state is fitted one kernel support inside the line (``STAR_DEPTH``) and
 extrapolated to it, so that it comes from the interior flow and not from the
 last particles, whose state the boundary itself sets (a fit on the last
