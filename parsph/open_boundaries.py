@@ -240,22 +240,41 @@ class Polyline:
     def nearest(self, x: np.ndarray, reach: float):
         """Nearest segment of each point, its signed normal distance ``d`` (> 0 in the
         fluid), and whether the point lies within ``reach`` of that segment's extent."""
-        if len(self.length) == 1:
-            k = np.zeros(len(x), np.int64)
-        else:
-            rel = x[:, None, :] - self.p0[None, :, :]
-            s = np.clip(np.einsum("nmd,md->nm", rel, self.t), 0.0, self.length[None, :])
-            foot = self.p0[None, :, :] + s[:, :, None] * self.t[None, :, :]
-            dist2 = np.sum((x[:, None, :] - foot) ** 2, axis=2)
-            k = np.argmin(dist2, axis=1)  # ties go to the lower-numbered segment
-        rel = x - self.p0[k]
-        d = np.sum(rel * self.n[k], axis=1)
         if x.shape[1] == 1:
-            along = np.ones(len(x), bool)
-        else:
-            s = np.sum(rel * self.t[k], axis=1)
-            along = (s > -reach) & (s < self.length[k] + reach)
-        return k, d, along
+            d = (x[:, 0] - self.p0[0, 0]) * self.n[0, 0]
+            return np.zeros(len(x), np.int64), d, np.ones(len(x), bool)
+        return nearest_segment(np.ascontiguousarray(x), self.p0, self.t, self.n, self.length, reach)
+
+
+@nb.njit(cache=True, parallel=True)
+def nearest_segment(x, p0, t, n, length, reach):
+    """For each 2D point: nearest segment k (ties to the lower index), signed normal
+    distance to k's line (positive on the fluid side) and whether its projection
+    lies within ``reach`` of the segment's extent."""
+    m = x.shape[0]
+    k_out = np.zeros(m, np.int64)
+    d_out = np.zeros(m)
+    along = np.zeros(m, np.bool_)
+    for i in nb.prange(m):
+        best = np.inf
+        kb = 0
+        for k in range(p0.shape[0]):
+            r0 = x[i, 0] - p0[k, 0]
+            r1 = x[i, 1] - p0[k, 1]
+            s = min(max(r0 * t[k, 0] + r1 * t[k, 1], 0.0), length[k])
+            e0 = r0 - s * t[k, 0]
+            e1 = r1 - s * t[k, 1]
+            dist2 = e0 * e0 + e1 * e1
+            if dist2 < best:
+                best = dist2
+                kb = k
+        r0 = x[i, 0] - p0[kb, 0]
+        r1 = x[i, 1] - p0[kb, 1]
+        s = r0 * t[kb, 0] + r1 * t[kb, 1]
+        k_out[i] = kb
+        d_out[i] = r0 * n[kb, 0] + r1 * n[kb, 1]
+        along[i] = (s > -reach) and (s < length[kb] + reach)
+    return k_out, d_out, along
 
 
 # ---------------------------------------------------------------------------

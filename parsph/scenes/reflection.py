@@ -329,7 +329,7 @@ class Reflection2D(_OpenScene):
         "h0": 1.0,
         "amplitude": 0.05,
         "width": 1.0,
-        "compare": True,
+        "compare": False,
         "t_still": 100.0,
         "segments": 96,
     }

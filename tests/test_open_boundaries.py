@@ -1,0 +1,271 @@
+"""Open boundaries (issue 4): Riemann state, MLS star fit, scene format, budget, scenes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import simulate
+from parsph.neighbours import build_cells, neighbour_list
+from parsph.open_boundaries import (
+    INFLOW_GID_BASE,
+    OpenBoundaries,
+    mls_linear,
+    riemann_state,
+    series_value,
+)
+from parsph.run import resolve
+from parsph.scene import Inflow, OpenLine, SceneError
+from parsph.scene_io import load_scene, scene_from_dict, scene_to_toml
+from parsph.simulation import Simulation
+
+G = 9.81
+
+
+# ---------------------------------------------------------------------------
+# Unit: boundary state and star fit
+# ---------------------------------------------------------------------------
+
+
+def test_riemann_state_design_example():
+    """DESIGN.md section 5 (corrected): h* = 1.2 m, |v*| = 1 m/s, h_inf = 1 m."""
+    h, u = riemann_state([1.2, 1.2], [1.0, -1.0], [1.0, 1.0], G)
+    assert h[0] == pytest.approx(1.271, abs=5e-4) and u[0] == pytest.approx(0.799, abs=5e-4)
+    assert h[1] == pytest.approx(0.937, abs=5e-4) and u[1] == pytest.approx(-0.201, abs=5e-4)
+    # the invariants: outgoing u + 2c kept, incoming u - 2c = -2 c_inf imposed
+    c, cs, ci = np.sqrt(G * h), math.sqrt(G * 1.2), math.sqrt(G)
+    assert u + 2 * c == pytest.approx(np.array([1.0, -1.0]) + 2 * cs, rel=1e-14)
+    assert u - 2 * c == pytest.approx(-2 * ci, rel=1e-14)
+
+
+def test_riemann_state_supercritical_and_still():
+    h, u = riemann_state([0.1], [3.0], [1.0], G)  # u* > c*: star kept
+    assert h[0] == 0.1 and u[0] == 3.0
+    h, u = riemann_state([0.7], [0.0], [0.7], G)  # still water at its level
+    assert h[0] == pytest.approx(0.7, rel=1e-15) and abs(u[0]) < 1e-15
+    h, u = riemann_state([0.5], [0.2], [0.3], G, absorbing=False)
+    assert (h[0], u[0]) == (0.5, 0.2)
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+def test_mls_linear_exact_at_a_truncated_kernel(dim, rng):
+    """The star fit is exact for a linear field, evaluated outside the particle cloud."""
+    n = 400 if dim == 2 else 60
+    x = rng.uniform(0.0, 1.0, (n, dim))
+    coef = np.array([0.3, -0.7][:dim])
+    f = np.column_stack([1.0 + x @ coef, 2.0 - x @ coef])
+    l = np.full(n, 0.15)
+    A = np.full(n, 1.0 / n)
+    centre = np.full((1, dim), 0.85)
+    at = np.full((1, dim), 1.0)  # on the cloud's edge
+    lt = np.full(1, 0.12)
+    cells = build_cells(x, np.arange(n), np.zeros(dim), 0.3)
+    start, nbr = neighbour_list(centre, lt, x, l, cells, exclude_self=False)
+    out, grad, ok = mls_linear(centre, lt, x, A, l, f, start, nbr, at)
+    assert ok[0]
+    assert out[0] == pytest.approx([1.0 + at[0] @ coef, 2.0 - at[0] @ coef], abs=1e-12)
+    assert grad[0, :, 0] == pytest.approx(coef, abs=1e-11)
+
+
+def test_series_value():
+    assert series_value(1.5, 3.0) == 1.5
+    s = ((0.0, 1.0), (10.0, 2.0))
+    assert series_value(s, 5.0) == 1.5 and series_value(s, 20.0) == 2.0
+
+
+def test_still_water_ghosts_at_level_and_ids_unique():
+    """Ghosts of still water carry the line's level exactly; their ids are distinct."""
+    line = OpenLine(points=((0.0, 0.0), (0.0, 2.0)), level=0.5)  # fluid on the right (x > 0)
+    wall = OpenLine(points=((2.0, 2.0), (2.0, 0.0)), level=0.5)
+    ob = OpenBoundaries(
+        [line, wall], [], 2, ((0.0, 2.0), (0.0, 2.0)), lambda p: 0.1 * p[:, 1], G, 0.1, 1.3
+    )
+    g1 = np.arange(0.05, 2.0, 0.1)
+    x = np.stack(np.meshgrid(g1, g1, indexing="ij"), -1).reshape(-1, 2)
+    z = 0.1 * x[:, 1]
+    h = 0.5 - z
+    own = {
+        "gid": np.arange(len(x), dtype=np.int64),
+        "x": x,
+        "v": np.zeros_like(x),
+        "h": h,
+        "V": h * 0.01,
+        "l": np.full(len(x), 0.13),
+        "eta": z + h,
+    }
+    allf, _ = ob.with_ghosts(own, 0.26, 0.0)
+    ghost = slice(len(x), None)
+    assert len(allf["x"]) > len(x)
+    assert np.abs(allf["eta"][ghost] - 0.5).max() <= 1e-14
+    assert np.abs(allf["v"][ghost]).max() <= 1e-14
+    assert len(np.unique(allf["gid"])) == len(allf["gid"])
+    assert ob.active.sum() == 2 * 2 * 20  # two particle columns per line
+
+
+# ---------------------------------------------------------------------------
+# Scene format
+# ---------------------------------------------------------------------------
+
+TOML = """
+[scene]
+name = "channel"
+dim = 1
+t_end = 1.0
+
+[terrain]
+extent = [[0.0, 10.0]]
+expr = "0.01*(10 - x)"
+
+[water]
+spacing = 0.1
+regions = [{kind = "all", depth = 0.0}]
+
+[[open]]
+points = [[10.0]]
+level = [[0.0, 0.1], [5.0, 0.2]]
+treatment = "outflow"
+
+[[inflow]]
+points = [[0.0]]
+discharge = 0.05
+"""
+
+
+def test_scene_open_and_inflow_round_trip():
+    s = load_scene(TOML)
+    assert s.open == (OpenLine(points=((10.0,),), level=((0.0, 0.1), (5.0, 0.2)), treatment="outflow"),)
+    assert s.inflow == (Inflow(points=((0.0,),), discharge=0.05),)
+    again = load_scene(scene_to_toml(s))
+    assert again.open == s.open and again.inflow == s.inflow
+
+
+def _err(d, field, words):
+    with pytest.raises(SceneError) as exc:
+        scene_from_dict(d)
+    assert exc.value.field == field
+    assert words in str(exc.value)
+
+
+def _base():
+    import tomllib
+
+    return tomllib.loads(TOML)
+
+
+@pytest.mark.parametrize(
+    "key, value, field, words",
+    [
+        ("open", [{"points": [[10.0]]}], "open[0].level", "missing"),
+        ("open", [{"points": [[12.0]], "level": 1.0}], "open[0].points[0]", "outside"),
+        ("open", [{"points": [[1.0], [2.0]], "level": 1.0}], "open[0].points", "one point"),
+        ("open", [{"points": [[1.0]], "level": 1.0, "kind": "x"}], "open[0].kind", "unknown"),
+        ("open", [{"points": [[1.0]], "level": 1.0, "treatment": "x"}], "open[0].treatment",
+         "unknown treatment"),
+        ("open", [{"points": [[1.0]], "level": [[1.0, 1.0], [0.5, 1.0]]}], "open[0].level[1][0]",
+         "increase"),
+        ("inflow", [{"points": [[0.0]]}], "inflow[0]", "at least one"),
+        ("inflow", [{"points": [[0.0]], "discharge": -1.0}], "inflow[0].discharge", ">= 0"),
+        ("inflow", [{"points": [[0.0]], "depth": "a"}], "inflow[0].depth", "expected a number"),
+    ],
+)  # fmt: skip
+def test_scene_open_errors(key, value, field, words):
+    d = _base()
+    d[key] = value
+    _err(d, field, words)
+
+
+# ---------------------------------------------------------------------------
+# Runs
+# ---------------------------------------------------------------------------
+
+PULSE_COARSE = {"params.spacing": 0.1, "params.compare": False}
+
+
+def test_pulse_budget_and_removal():
+    """Particles leave through the open end; the volume budget closes to round-off."""
+    sim, m, refs = simulate("reflection-1d", **PULSE_COARSE)
+    assert m["volume_out"] > 0.2  # the pulse's excess volume (0.27 m^2) has left
+    assert m["volume_budget_error_rel"] <= refs["volume_budget_error_rel"]["max"] == 1e-12
+
+
+def test_open_run_independent_of_particle_order():
+    sets = {"params.spacing": "0.1", "params.compare": "false", "scene.t_end": "11"}
+
+    def final(perm):
+        r = resolve("reflection-1d", sets)
+        sim = Simulation(r.scene)
+        if perm:
+            sim.water.take(np.random.default_rng(3).permutation(sim.water.n))
+        while sim.t < r.scene.t_end:
+            sim.step(r.scene.t_end)
+        return sim.water.sort_by_gid(), sim.open.volume_out
+
+    (a, va), (b, vb) = final(False), final(True)
+    assert va == vb > 0
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+
+
+def test_inflow_ids_deterministic():
+    sets = {"params.spacing": "0.05", "scene.t_end": "2", "params.length": "5", "params.gauge": "2"}
+    r = resolve("inflow-channel", sets)
+    sim = Simulation(r.scene)
+    while sim.t < r.scene.t_end:
+        sim.step(r.scene.t_end)
+    gid = np.sort(sim.water.gid)
+    assert sim.water.n > 50
+    assert np.array_equal(gid, INFLOW_GID_BASE + np.arange(len(gid)))  # nothing left yet
+    assert sim.open.volume_in == pytest.approx(math.fsum(sim.water.V), rel=1e-15)
+
+
+@pytest.mark.slow
+def test_reflection_1d_pulse():
+    _, m, _ = simulate("reflection-1d")
+    assert m["reflection_coefficient"] <= 0.03
+    assert m["wall_reflection_coefficient"] >= 0.9
+    assert m["volume_budget_error_rel"] <= 1e-12
+
+
+@pytest.mark.slow
+def test_reflection_1d_wall_case():
+    _, m, _ = simulate("reflection-1d", **{"params.end": "wall", "params.compare": False})
+    assert m["reflection_coefficient"] >= 0.9
+
+
+@pytest.mark.slow
+def test_supercritical_bore_leaves():
+    _, m, _ = simulate("reflection-1d", **{"params.case": "bore"})
+    assert m["reflection_coefficient"] <= 0.03
+    assert m["volume_budget_error_rel"] <= 1e-12
+
+
+@pytest.mark.slow
+def test_still_water_1d_open_ends():
+    _, m, _ = simulate("reflection-1d", **{"params.case": "still"})
+    assert m["level_change_max"] <= 1e-3
+    assert m["volume_change_rel"] <= 1e-4
+    assert m["volume_budget_error_rel"] <= 1e-12
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["line45", "curved"])
+def test_reflection_2d(case):
+    _, m, _ = simulate("reflection-2d", **{"params.case": case})
+    assert m["reflection_coefficient"] <= 0.05
+    assert m["volume_budget_error_rel"] <= 1e-12
+
+
+@pytest.mark.slow
+def test_still_basin_two_open_lines():
+    _, m, _ = simulate("reflection-2d", **{"params.case": "still"})
+    assert m["level_change_max"] <= 1e-3
+    assert m["volume_change_rel"] <= 1e-4
+    assert m["volume_budget_error_rel"] <= 1e-12
+
+
+@pytest.mark.slow
+def test_inflow_normal_flow():
+    _, m, _ = simulate("inflow-channel")
+    assert m["depth_error_rel"] <= 0.02
+    assert m["discharge_error_rel"] <= 0.02
+    assert m["volume_budget_error_rel"] <= 1e-12
