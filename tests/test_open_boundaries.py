@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from conftest import simulate
 from parsph.neighbours import build_cells, neighbour_list
 from parsph.open_boundaries import (
     INFLOW_GID_BASE,
@@ -18,6 +17,8 @@ from parsph.run import resolve
 from parsph.scene import Inflow, OpenLine, SceneError
 from parsph.scene_io import load_scene, scene_from_dict, scene_to_toml
 from parsph.simulation import Simulation
+
+from conftest import simulate
 
 G = 9.81
 
@@ -133,7 +134,8 @@ discharge = 0.05
 
 def test_scene_open_and_inflow_round_trip():
     s = load_scene(TOML)
-    assert s.open == (OpenLine(points=((10.0,),), level=((0.0, 0.1), (5.0, 0.2)), treatment="outflow"),)
+    level = ((0.0, 0.1), (5.0, 0.2))
+    assert s.open == (OpenLine(points=((10.0,),), level=level, treatment="outflow"),)
     assert s.inflow == (Inflow(points=((0.0,),), discharge=0.05),)
     again = load_scene(scene_to_toml(s))
     assert again.open == s.open and again.inflow == s.inflow
