@@ -533,6 +533,8 @@ class OpenBoundaries:
         """Smallest l / (c + |u|) of the inflow buffers (for the CFL step), inf if none."""
         ts = math.inf
         for inf in self.inflows:
+            if math.isnan(inf.state_t):  # before the first evaluation (t = 0): no interior yet
+                self._inflow_state(inf, {"x": np.zeros((0, self.dim))}, 0.0, 0.0)
             if inf.h_in > 0.0:
                 c = math.sqrt(self.g * inf.h_in)
                 ts = min(ts, inf.l_factor * inf.dx / (c + inf.u_in))

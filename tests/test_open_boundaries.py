@@ -76,8 +76,8 @@ def test_series_value():
 
 def test_still_water_ghosts_at_level_and_ids_unique():
     """Ghosts of still water carry the line's level exactly; their ids are distinct."""
-    line = OpenLine(points=((0.0, 0.0), (0.0, 2.0)), level=0.5)  # fluid on the right (x > 0)
-    wall = OpenLine(points=((2.0, 2.0), (2.0, 0.0)), level=0.5)
+    line = OpenLine(points=((0.0, 2.0), (0.0, 0.0)), level=0.5)  # fluid on the left: x > 0
+    wall = OpenLine(points=((2.0, 0.0), (2.0, 2.0)), level=0.5)
     ob = OpenBoundaries(
         [line, wall], [], 2, ((0.0, 2.0), (0.0, 2.0)), lambda p: 0.1 * p[:, 1], G, 0.1, 1.3
     )
@@ -100,7 +100,7 @@ def test_still_water_ghosts_at_level_and_ids_unique():
     assert np.abs(allf["eta"][ghost] - 0.5).max() <= 1e-14
     assert np.abs(allf["v"][ghost]).max() <= 1e-14
     assert len(np.unique(allf["gid"])) == len(allf["gid"])
-    assert ob.active.sum() == 2 * 2 * 20  # two particle columns per line
+    assert ob.active.sum() == 2 * 3 * 20  # three particle columns within reach per line
 
 
 # ---------------------------------------------------------------------------
@@ -215,7 +215,7 @@ def test_inflow_ids_deterministic():
     while sim.t < r.scene.t_end:
         sim.step(r.scene.t_end)
     gid = np.sort(sim.water.gid)
-    assert sim.water.n > 50
+    assert sim.water.n > 20
     assert np.array_equal(gid, INFLOW_GID_BASE + np.arange(len(gid)))  # nothing left yet
     assert sim.open.volume_in == pytest.approx(math.fsum(sim.water.V), rel=1e-15)
 

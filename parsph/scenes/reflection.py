@@ -331,6 +331,7 @@ class Reflection2D(_OpenScene):
         "width": 1.0,
         "compare": False,
         "t_still": 100.0,
+        "spacing_still": 0.2,
         "segments": 96,
     }
     gauge_names = ("G1",)
@@ -400,7 +401,7 @@ class Reflection2D(_OpenScene):
                     "expr": "0.1*exp(-((x-5)**2 + (y-2)**2)) + 0.02*x",
                 },
                 "water": {
-                    "spacing": p["spacing"],
+                    "spacing": p["spacing_still"],
                     "regions": [{"kind": "all", "level": 0.5}],
                 },
                 "walls": [
