@@ -15,9 +15,10 @@ ends open at level 1 m), by ``params.case``:
   0.1 m beyond, open right end at x = 30 m, level 0.1 m): the bore
   (Froude 1.26 behind it) leaves supercritically.  A companion run in a
   channel twice as long is the reference: ``reflection_coefficient`` =
-  max over the run of |eta - eta_ref| at gauges 2 m and 0.5 m before the end,
-  over the bore height at the first gauge (nothing may propagate upstream or
-  pile up at the line).
+  max |eta - eta_ref| at gauges 2 m and 0.5 m before the end, from 0.5 s after
+  the front has passed each gauge (when the reference reaches half the bore
+  height there) to the end (12 s), over the bore height at the first gauge:
+  nothing may propagate upstream or pile up at the line.
 * ``still``: still water, both ends open, 100 s: ``level_change_max`` (m,
   largest |eta - h0| over particles and time) and ``volume_change_rel``.
 
@@ -285,7 +286,13 @@ class Reflection1D(_OpenScene):
         elif p["case"] == "bore":
             if eta_c is not None:
                 height = float(np.nanmax(eta_c[:, 0]) - 0.1 * p["h0"])
-                dev = np.nanmax(np.abs(eta - eta_c), axis=0)
+                # after the front has passed each gauge (0.5 s after the reference reaches
+                # half the bore height there): the flow behind it must not feel the line
+                dev = np.zeros(eta.shape[1])
+                for k in range(eta.shape[1]):
+                    t_front = t[np.argmax(eta_c[:, k] > 0.1 * p["h0"] + 0.5 * height)]
+                    late = t >= t_front + 0.5
+                    dev[k] = np.nanmax(np.abs(eta[late, k] - eta_c[late, k]))
                 m.update(
                     reflection_coefficient=float(dev.max() / height),
                     deviation_G1=float(dev[0]),
