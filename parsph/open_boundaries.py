@@ -82,6 +82,7 @@ from parsph.neighbours import build_cells, neighbour_list
 
 STAR_DEPTH = 1.0  # centre of the star-state fit, in units of the reach inside the line
 STAR_LENGTH = 0.5  # fitting length of the star-state fit, in units of the reach
+EXIT_MARGIN = 0.0  # exit margin, fraction of the spacing (0.25 tried: 1D pulse reflects 0.10)
 OPEN_CODE = np.int64(1) << np.int64(14)  # open ghost gid = gid + (k + 1) * OPEN_CODE * stride
 INFLOW_GID_BASE = np.int64(1) << np.int64(34)  # first gid of particles created by inflows
 INFLOW_GID_SPAN = np.int64(1) << np.int64(30)  # gids reserved per inflow line
@@ -548,10 +549,18 @@ class OpenBoundaries:
         """
         x = layer.x
         gone = np.zeros(layer.n, bool)
-        for geom in [ln.geom for ln in self.lines] + [inf.geom for inf in self.inflows]:
+        # a particle leaves an open line once its centre is within a quarter of its own
+        # spacing of it (a particle nearly on the line and its own ghost would coincide)
+        margin = EXIT_MARGIN * (layer.V / np.maximum(layer.h, self.depth_floor)) ** (1 / self.dim)
+        for ln in self.lines:
             if layer.n == 0:
                 break
-            _, d, along = geom.nearest(x, 0.0)
+            _, d, along = ln.geom.nearest(x, 0.0)
+            gone |= (d < margin) & along
+        for inf in self.inflows:
+            if layer.n == 0:
+                break
+            _, d, along = inf.geom.nearest(x, 0.0)
             gone |= (d < 0.0) & along
         if gone.any():
             self._out_parts.append(math.fsum(layer.V[gone]))

@@ -515,18 +515,13 @@ class InflowChannel(_OpenScene):
             "params": dict(p),
         }
 
-    def start(self, sim):
-        state = super().start(sim)
-        state["q"] = []
-        return state
-
     def on_step(self, sim, state):
         if not state["gauges"]:
             return
         s = sim.sample(np.asarray(state["gauges"], float))[0]
         state["t"].append(sim.t)
         state["eta"].append(s[:1])
-        state["q"].append(s[1] * s[2] if np.isfinite(s[1]) else np.nan)
+        state.setdefault("q", []).append(s[1] * s[2] if np.isfinite(s[1]) else np.nan)
         state.setdefault("h", []).append(s[1])
 
     def metrics(self, sim, state):
