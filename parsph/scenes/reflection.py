@@ -55,7 +55,6 @@ About 10 s (1D), 1-3 min (2D) on a laptop core.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -554,4 +553,4 @@ class InflowChannel(_OpenScene):
         return BuiltinScene.plot(self, sim, out_dir)
 
 
-__all__ = ["InflowChannel", "Reflection1D", "Reflection2D", "volume_budget", "dataclasses"]
+__all__ = ["InflowChannel", "Reflection1D", "Reflection2D", "volume_budget"]
