@@ -30,6 +30,7 @@ import numpy as np
 from parsph.boundaries import Walls
 from parsph.kernels import SUPPORT, w_array
 from parsph.neighbours import NeighbourSearch, build_cells, neighbour_list
+from parsph.open_boundaries import OpenBoundaries
 from parsph.parallel import Seam, SerialSeam
 from parsph.physics import coupling, soil, water
 from parsph.scene import Scene
@@ -67,6 +68,9 @@ class Work:
     start: np.ndarray | None = None
     nbr: np.ndarray | None = None
     eta: np.ndarray | None = None
+    fixed: np.ndarray | None = None  # entries whose surface an open boundary prescribes
+    eta_fixed: np.ndarray | None = None  # that surface (where ``fixed``)
+    mirror: np.ndarray | None = None  # False for inflow-buffer entries (no owned source)
 
 
 class _SoilTop:
@@ -116,6 +120,10 @@ class Simulation:
         self.manning = scene.water.manning if scene.water is not None else 0.0
         self.r = scene.water.density / scene.soil.density if self.coupled else 0.0
         self.drag = scene.soil.drag if self.coupled else 0.0
+        self.open = self._open_boundaries(scene, base_dir)
+        # the conservative bulk and the open-line ghosts do not mix yet (README, known gaps):
+        # with open lines the water uses the corrected forms everywhere
+        self.bulk = "water" not in self.open
         self.t = 0.0
         self.steps = 0
         self.dt = 0.0
@@ -128,10 +136,30 @@ class Simulation:
         self.operators = self._assemble()
 
     # ------------------------------------------------------------------ assembly
+    def _open_boundaries(self, scene: Scene, base_dir) -> dict[str, OpenBoundaries]:
+        """Open lines and inflows per layer: the water's absorb (or let out) and feed;
+        the soil's let particles out (removal only, its edge stays a free front)."""
+        if not (scene.open or scene.inflow):
+            return {}
+        out = {}
+        args = (self.dim, self.extent, self.elevation_clamped, self.g)
+        if self.water is not None:
+            out["water"] = OpenBoundaries(
+                scene.open, scene.inflow, *args, scene.water.spacing, self.num.l_factor,
+                self.num.depth_floor,
+            )  # fmt: skip
+        if self.soil is not None and scene.open:
+            out["soil"] = OpenBoundaries(
+                scene.open, (), *args, scene.soil.spacing, self.num.l_factor,
+                self.num.depth_floor,
+            )  # fmt: skip
+        return out
+
     def _assemble(self) -> list[str]:
         ops = []
         walls = len(self.walls) > 0
         for name in self.layers:
+            ops += ["water.open.ghosts"] if name == "water" and "water" in self.open else []
             ops += [f"{name}.walls.ghosts"] if walls else []
             ops.append(f"{name}.neighbours")
         if self.coupled:
@@ -145,6 +173,7 @@ class Simulation:
         ops += ["walls.reflect"] if walls else []
         if self.manning > 0.0:
             ops.append("water.manning")
+        ops += [f"{name}.open.remove_create" for name in self.open]
         return ops
 
     # ------------------------------------------------------------------ helpers
@@ -168,20 +197,43 @@ class Simulation:
         gz = np.asarray(self.terrain.gradient(self._clamp(x))).reshape(len(x), self.dim)
         return 1.0 / (1.0 + np.sum(gz**2, axis=1))
 
-    def sources(self, name: str, x, v, h) -> Work:
-        """Owned particles of layer ``name`` followed by their wall ghosts, binned."""
+    def sources(self, name: str, x, v, h, open_ghosts: bool = False, under=None) -> Work:
+        """Owned particles of layer ``name`` followed by their ghosts, binned.
+
+        Ghosts: with ``open_ghosts``, the water's images across open lines and its
+        inflow buffers (:mod:`parsph.open_boundaries`, their surface prescribed in
+        ``fixed``/``eta_fixed``; ``under`` is the soil's :class:`Work`, part of the
+        water's bed), then wall images of everything.
+        """
         lay = self.layers[name]
         l = self.smoothing_length(lay.V, h)
         own = {"gid": lay.gid, "x": x, "v": v, "h": h, "V": lay.V, "l": l}
         own["src"] = np.arange(lay.n, dtype=np.int64)
         l_max = self.seam.max(float(l.max()) if len(l) else 0.0)
         reach = SUPPORT * l_max
+        open_ = self.open.get(name) if (open_ghosts and name == "water") else None
+        if open_ is not None:
+            bed = self.elevation(x)
+            if under is not None:
+                bed = bed + self.soil_depth_at(x, under)
+            own["eta"] = bed + h
+            own["fixed"] = np.zeros(lay.n, bool)
+            own["mirror"] = np.ones(lay.n, bool)  # buffers get False: they copy no particle
+            n_own = lay.n
+            own, reach = open_.with_ghosts(own, reach, self.t)
+            own["fixed"][n_own:] = True
+            own["eta_fixed"] = own.pop("eta")
         allf = own
         if len(self.walls):
             ghosts = self.walls.ghosts(own, reach)
             allf = {k: np.concatenate([own[k], ghosts[k]]) for k in own}
         cells = build_cells(allf["x"], allf["gid"], self.origin, max(reach, 1e-300))
         return Work(n_owned=lay.n, reach=reach, cells=cells, **allf)
+
+    def _open_eta(self, wk: Work) -> None:
+        """Surface of the open-boundary ghosts: the boundary state they carry."""
+        if wk.fixed is not None:
+            wk.eta = np.where(wk.fixed, wk.eta_fixed, wk.eta)
 
     def _neighbours(self, name: str, wk: Work) -> None:
         n = wk.n_owned
@@ -197,7 +249,17 @@ class Simulation:
     def own_elevation(self, wk: Work) -> np.ndarray:
         """Terrain elevation of each entry's owned source (ghosts copy their source)."""
         n = wk.n_owned
-        return self.elevation(wk.x[:n])[wk.src]
+        return self.spread(wk, self.elevation(wk.x[:n]))
+
+    @staticmethod
+    def spread(wk: Work, values: np.ndarray) -> np.ndarray:
+        """Values of the owned particles copied to every entry of ``wk`` (ghosts from their
+        source); zero for inflow-buffer entries, which copy no particle."""
+        if wk.mirror is None:
+            return values[wk.src]
+        out = np.zeros((len(wk.src),) + values.shape[1:], values.dtype)
+        out[wk.mirror] = values[wk.src[wk.mirror]]
+        return out
 
     def _cross(self, points: np.ndarray, other: Work, reach: float):
         """Neighbours of ``points`` among the sources ``other`` (any pair within reach)."""
@@ -227,7 +289,11 @@ class Simulation:
         Also leaves the local CFL limit of this state in ``self._dt_local`` and,
         for the soil, which particles are under water in ``self._submerged``.
         """
-        wk = {name: self.sources(name, *state[name]) for name in self.layers}
+        wk = {}
+        if self.soil is not None:  # the soil first: it is part of the water's bed
+            wk["soil"] = self.sources("soil", *state["soil"])
+        if self.water is not None:
+            wk["water"] = self.sources("water", *state["water"], True, wk.get("soil"))
         for name in self.layers:
             self._neighbours(name, wk[name])
         out = {}
@@ -235,8 +301,9 @@ class Simulation:
         ww, ws = wk.get("water"), wk.get("soil")
         if ww is not None:
             n = ww.n_owned
-            bed_extra = self.soil_depth_at(ww.x[:n], ws)[ww.src] if ws is not None else 0.0
+            bed_extra = self.spread(ww, self.soil_depth_at(ww.x[:n], ws)) if ws is not None else 0.0
             ww.eta = self.own_elevation(ww) + ww.h + bed_extra
+            self._open_eta(ww)
             h_other = bed_extra[:n] if ws is not None else 0.0
 
             def water_bed(p):
@@ -246,6 +313,8 @@ class Simulation:
             a, dlnh = self._layer_rates("water", ww, water_bed, ww.h[:n], 1.0)
             out["water"] = [a, dlnh]
             dt_local = min(dt_local, self._cfl_local(ww, ww.h[:n] + h_other))
+            if "water" in self.open:  # inflow buffers enter at their own speed
+                dt_local = min(dt_local, self.open["water"].time_scale())
         if ws is not None:
             n = ws.n_owned
             z = self.own_elevation(ws)
@@ -305,16 +374,21 @@ class Simulation:
         self._check_term(name, x, accel, f"{name} momentum (surface gradient, viscosity)")
         self._check_term(name, x, dlnh, f"{name} continuity (d ln h/dt)")
         drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h_eff, deficit, grad_eta, base)
+        if wk.fixed is not None:  # open-line ghosts complete the kernel: no free edge there
+            drop[self.open[name].active[:n]] = 0.0
         if name == "soil":
             k2 = np.asarray(cos2)[:, None]
             av = accel + self.g * grad_eta
             gz = np.asarray(self.terrain.gradient(self._clamp(x))).reshape(n, self.dim)
             accel = av - self.g * k2 * (k2 * (grad_eta + drop[:, None] * deficit) + (1 - k2) * gz)
+        elif not self.bulk:
+            accel -= self.g * drop[:, None] * deficit
         else:
             # conservative bulk (wet, flat bed, full kernel): summation depth, pair pressure
             water.full_kernel(wk.x, wk.l, deficit, moments, wk.start, wk.nbr, n, self.num.l_factor)
+            mom = self.spread(wk, moments)  # inflow buffers: flag 0, no bulk neighbours
             bulk = water.bulk_rates(
-                wk.x, wk.v, wk.V, wk.h, wk.l, moments[wk.src], fk, grad_eta, accel, dlnh,
+                wk.x, wk.v, wk.V, wk.h, wk.l, mom, fk, grad_eta, accel, dlnh,
                 wk.start, wk.nbr, n, self.g, self.c_lattice, self.num.depth_floor,
             )  # fmt: skip
             accel -= self.g * np.where(bulk, 0.0, drop)[:, None] * deficit
@@ -402,6 +476,8 @@ class Simulation:
         for name, (x1, v1, h1) in s1.items():
             lay = self.layers[name]
             lay.x, lay.v, lay.h = x1, v1, h1
+        for name, open_ in self.open.items():  # removal through open lines, inflow rows
+            open_.after_step(self.layers[name], self.t, dt)
         self.t += dt
         self.steps += 1
         self.dt = dt
@@ -432,6 +508,15 @@ class Simulation:
     def volume(self, name: str = "water") -> float:
         """Total volume of layer ``name``, global."""
         return self.seam.sum(float(self.layers[name].V.sum()))
+
+    def open_volumes(self, name: str = "water") -> tuple[float, float]:
+        """Volume of layer ``name`` that left through open lines and that inflows
+        created so far, global: the volume budget is
+        ``volume(name) + out - in = volume0[name]``."""
+        ob = self.open.get(name)
+        if ob is None:
+            return 0.0, 0.0
+        return self.seam.sum(ob.volume_out), self.seam.sum(ob.volume_in)
 
     def particle_count(self) -> int:
         """Particles of all layers on all ranks."""

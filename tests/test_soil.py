@@ -214,6 +214,7 @@ def test_each_scene_runs_only_its_operators(tmp_path):
     ]
     both = Simulation(resolve("bouchut-lake").scene)
     assert both.operators == [
+        "water.open.ghosts",
         "water.walls.ghosts",
         "water.neighbours",
         "soil.walls.ghosts",
@@ -226,7 +227,11 @@ def test_each_scene_runs_only_its_operators(tmp_path):
         "soil.edge_drop",
         "soil.basal_friction",
         "walls.reflect",
+        "water.open.remove_create",
+        "soil.open.remove_create",
     ]
+    closed = Simulation(resolve("bouchut-lake", {"params.right_end": "wall"}).scene)
+    assert [op for op in closed.operators if ".open." in op] == []
     drag = Simulation(resolve("bouchut-lake", {"params.drag": "0.1"}).scene)
     assert "coupling.drag" in drag.operators
     out = tmp_path / "sl"
@@ -239,8 +244,8 @@ def test_each_scene_runs_only_its_operators(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured runout 4.54 m (+8.7 %) and wave height 0.427 m (-2.7 %) against "
-    "Bouchut et al. 4.18 m / 0.439 m; see CHANGELOG 'Known gaps'",
+    reason="measured (absorbing right end at 10 m) runout 4.54 m (+8.7 %) and wave height "
+    "0.427 m (-2.7 %) against Bouchut et al. 4.18 m / 0.439 m; see CHANGELOG 'Known gaps'",
 )
 def test_bouchut_lake_table_1():
     _, m, _ = simulate("bouchut-lake")

@@ -92,9 +92,16 @@ class BuiltinScene:
 
 
 def mass_rel_change(sim, state, name: str = "water") -> float:
-    """Relative change of the volume (mass) of layer ``name`` since the start."""
+    """Relative error of the volume (mass) budget of layer ``name`` since the start.
+
+    :math:`|V + V_{out} - V_{in} - V_0| / (V_0 + V_{in})`, with the volumes that left
+    through open lines and entered through inflows (both zero in a closed scene,
+    where this is the relative volume change).
+    """
     v0 = state["volume0"][name]
-    return abs(sim.volume(name) - v0) / v0 if v0 > 0 else 0.0
+    v_out, v_in = sim.open_volumes(name)
+    ref = v0 + v_in
+    return abs(sim.volume(name) + v_out - v_in - v0) / ref if ref > 0 else 0.0
 
 
 def masses(sim, state) -> dict[str, float]:
@@ -109,7 +116,7 @@ def l1_rel(area: np.ndarray, value: np.ndarray, exact: np.ndarray, norm: np.ndar
 
 def registry() -> dict[str, BuiltinScene]:
     """All built-in scenes by name, in ``parsph list`` order."""
-    from parsph.scenes import bouchut, dam_break, lake_at_rest, landslide, thacker
+    from parsph.scenes import bouchut, dam_break, lake_at_rest, landslide, reflection, thacker
 
     scenes = [
         lake_at_rest.LakeAtRest(),
@@ -119,5 +126,8 @@ def registry() -> dict[str, BuiltinScene]:
         landslide.SlidingLayer(),
         landslide.GranularDamBreak(),
         bouchut.BouchutLake(),
+        reflection.Reflection1D(),
+        reflection.Reflection2D(),
+        reflection.InflowChannel(),
     ]
     return {s.name: s for s in scenes}

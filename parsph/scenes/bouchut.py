@@ -9,10 +9,12 @@ seed states it (soil density 5000 kg/m^3), Coulomb friction delta = 10 deg, no
 interfacial drag; 300 soil particles (spacing 0.0033 m) and 0.02 m water
 spacing as in the seed.
 
-The paper's right end is absorbing.  Until parsph's absorbing boundary is
-used here, the channel is extended to x = ``length`` (30 m) with a wall there:
-a wave leaving x = 5 at sqrt(g 0.4) ~ 2 m/s needs about 25 s to come back, so
-nothing reflected reaches the measured region during the run.
+The right end is absorbing, as in the paper: an open line at x = ``length``
+(10 m) with the lake's still-water level 0.4 m (:mod:`parsph.open_boundaries`).
+``params.right_end=wall`` puts a wall there instead; with ``length`` = 30 m a
+wave leaving x = 5 at sqrt(g 0.4) ~ 2 m/s needs about 25 s to come back, so
+nothing reflected reaches the measured region during the run (the set-up used
+before the absorbing boundary existed, kept for comparison).
 
 Metrics (definitions; the seed does not state them):
 
@@ -47,12 +49,17 @@ class BouchutLake(BuiltinScene):
         "water_spacing": 0.02,
         "delta": 10.0,
         "r": 0.2,
-        "length": 30.0,
+        "length": 10.0,
+        "right_end": "open",
         "t_end": 4.0,
         "drag": 0.0,
     }
 
     def scene_dict(self, p):
+        if p["right_end"] not in ("open", "wall"):
+            from parsph.scene import SceneError
+
+            raise SceneError("params.right_end", "must be 'open' or 'wall'")
         bed = "max(0, 1 - x/5)"
         c2 = repr(COS2)
         return {
@@ -74,7 +81,9 @@ class BouchutLake(BuiltinScene):
                     {"kind": "box", "lo": [5.0], "hi": [p["length"]], "depth": 0.4},
                 ],
             },
-            "walls": [{"points": [[0.0]]}, {"points": [[p["length"]]]}],
+            "walls": [{"points": [[0.0]]}]
+            + ([{"points": [[p["length"]]]}] if p["right_end"] == "wall" else []),
+            "open": [{"points": [[p["length"]]], "level": 0.4}] if p["right_end"] == "open" else [],
             "gauges": [{"name": "x6", "position": [6.0]}, {"name": "x8", "position": [8.0]}],
         }
 
