@@ -72,19 +72,16 @@ def _run(args) -> int:
         if seam.is_root:
             print(f"parsph: error: {err}", file=sys.stderr)
         return 2
-    if seam.size > 1:
-        from parsph.parallel import ReplicatedSeam
-
-        seam = ReplicatedSeam(seam)
-        if seam.is_root:
-            print(
-                f"parsph: note: {seam.size} MPI ranks, but this release has no domain "
-                "decomposition: every rank runs the whole scene (same results as one rank, "
-                "no speed-up) and rank 0 writes; use --threads N for speed",
-                file=sys.stderr,
-            )
     out = args.out or Path("runs") / resolved.scene.name
-    summary = run(resolved, out, seam=seam, progress=not args.quiet, threads=threads)
+    try:
+        summary = run(resolved, out, seam=seam, progress=not args.quiet, threads=threads)
+    except Exception as err:  # noqa: BLE001 -- one rank's error must end every rank
+        if seam.size == 1:
+            raise
+        import traceback
+
+        seam.abort(f"{type(err).__name__}: {err}\n{traceback.format_exc()}")
+        raise
     if seam.is_root:
         print(
             f"parsph: {summary['status']}: {resolved.scene.name}, {summary['steps']} steps, "

@@ -82,15 +82,16 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
 
 
-def _layers_out(sim: Simulation) -> dict:
+def _layers_out(sim: Simulation) -> dict | None:
+    """Every layer of all ranks, sorted by gid, with Z and eta, on rank 0 (collective)."""
     out = {}
-    for name, layer in sim.layers.items():
-        lay = layer.sort_by_gid()
-        order = np.argsort(layer.gid, kind="stable")
+    for name in sim.layers:
+        lay = sim.gathered(name)
+        if lay is None:
+            continue
         lay["Z"] = sim.elevation(lay["x"])
-        lay["eta"] = sim.surface(name)[order]
         out[name] = lay
-    return out
+    return out if sim.seam.is_root else None
 
 
 def run(
@@ -175,6 +176,8 @@ def run(
     finally:
         bar.close()
     wall = time.perf_counter() - wall0
+    sim.globalise()  # all particles on every rank: metrics and plots as in a serial run
+    seam = sim.seam
     if status == "completed":
         metrics, refs = b.metrics(sim, state)
     else:

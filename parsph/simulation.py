@@ -31,6 +31,7 @@ from parsph.boundaries import Walls
 from parsph.kernels import SUPPORT, w_array
 from parsph.neighbours import NeighbourSearch, build_cells, neighbour_list
 from parsph.parallel import Seam, SerialSeam
+from parsph.parallel.seam import NO_HALO, Halo
 from parsph.physics import coupling, soil, water
 from parsph.scene import Scene
 from parsph.seeding import seed_layer
@@ -51,7 +52,11 @@ class SimulationError(RuntimeError):
 class Work:
     """Owned particles of one layer and their ghosts, concatenated, for one evaluation.
 
-    ``src`` maps every entry to the owned particle it copies (itself for owned ones).
+    Entries: the ``n_owned`` owned particles, then the remote ghosts (other
+    ranks' particles within the halo, ``halo.n_remote`` of them), then the wall
+    ghosts.  ``src`` maps every entry to the local particle (owned or remote)
+    it copies (itself for those).  :meth:`spread` extends a per-owned-particle
+    quantity to every entry.
     """
 
     gid: np.ndarray
@@ -67,6 +72,11 @@ class Work:
     start: np.ndarray | None = None
     nbr: np.ndarray | None = None
     eta: np.ndarray | None = None
+    halo: Halo = NO_HALO
+
+    def spread(self, owned: np.ndarray) -> np.ndarray:
+        """Per-entry values of a quantity computed by the owners for their particles."""
+        return self.halo.extend(owned)[self.src]
 
 
 class _SoilTop:
@@ -110,6 +120,8 @@ class Simulation:
                 "water", scene.water, bed, self.extent, self.dim, base_dir=base_dir
             )
             self.layers = {"water": water_layer, **self.layers}
+        # every rank seeded every particle (same gids everywhere); keep this rank's share
+        self.seam.distribute(self.layers, self.extent)
         self.water = self.layers.get("water")
         self.soil = self.layers.get("soil")
         self.coupled = self.water is not None and self.soil is not None
@@ -168,20 +180,28 @@ class Simulation:
         gz = np.asarray(self.terrain.gradient(self._clamp(x))).reshape(len(x), self.dim)
         return 1.0 / (1.0 + np.sum(gz**2, axis=1))
 
-    def sources(self, name: str, x, v, h) -> Work:
-        """Owned particles of layer ``name`` followed by their wall ghosts, binned."""
+    def reach(self, name: str, h) -> float:
+        """Largest pair reach :math:`2 \\max l` of layer ``name`` at depths ``h``, global."""
+        l = self.smoothing_length(self.layers[name].V, h)
+        return SUPPORT * self.seam.max(float(l.max()) if len(l) else 0.0)
+
+    def sources(self, name: str, x, v, h, width: float | None = None) -> Work:
+        """Owned particles of layer ``name``, remote ghosts within ``width`` (default: the
+        layer's reach) of this rank's region, and wall ghosts of both, binned."""
         lay = self.layers[name]
         l = self.smoothing_length(lay.V, h)
         own = {"gid": lay.gid, "x": x, "v": v, "h": h, "V": lay.V, "l": l}
-        own["src"] = np.arange(lay.n, dtype=np.int64)
         l_max = self.seam.max(float(l.max()) if len(l) else 0.0)
         reach = SUPPORT * l_max
-        allf = own
+        halo = self.seam.halo(x, reach if width is None else max(width, reach))
+        allf = {k: halo.extend(a) for k, a in own.items()}  # owned, then remote ghosts
+        n_local = lay.n + halo.n_remote
+        allf["src"] = np.arange(n_local, dtype=np.int64)
         if len(self.walls):
-            ghosts = self.walls.ghosts(own, reach)
-            allf = {k: np.concatenate([own[k], ghosts[k]]) for k in own}
+            ghosts = self.walls.ghosts(allf, reach)
+            allf = {k: np.concatenate([allf[k], ghosts[k]]) for k in allf}
         cells = build_cells(allf["x"], allf["gid"], self.origin, max(reach, 1e-300))
-        return Work(n_owned=lay.n, reach=reach, cells=cells, **allf)
+        return Work(n_owned=lay.n, reach=reach, cells=cells, halo=halo, **allf)
 
     def _neighbours(self, name: str, wk: Work) -> None:
         n = wk.n_owned
@@ -195,8 +215,8 @@ class Simulation:
         return wk
 
     def own_elevation(self, wk: Work) -> np.ndarray:
-        """Terrain elevation of each entry's owned source (ghosts copy their source)."""
-        n = wk.n_owned
+        """Terrain elevation of each entry's source particle (wall ghosts copy their source)."""
+        n = wk.n_owned + wk.halo.n_remote
         return self.elevation(wk.x[:n])[wk.src]
 
     def _cross(self, points: np.ndarray, other: Work, reach: float):
@@ -227,7 +247,10 @@ class Simulation:
         Also leaves the local CFL limit of this state in ``self._dt_local`` and,
         for the soil, which particles are under water in ``self._submerged``.
         """
-        wk = {name: self.sources(name, *state[name]) for name in self.layers}
+        # a layer's halo serves the other layer's targets too, and the dry-side points
+        # of their edge terms one reach out: both reaches together
+        width = sum(self.reach(name, state[name][2]) for name in self.layers)
+        wk = {name: self.sources(name, *state[name], width=width) for name in self.layers}
         for name in self.layers:
             self._neighbours(name, wk[name])
         out = {}
@@ -235,7 +258,7 @@ class Simulation:
         ww, ws = wk.get("water"), wk.get("soil")
         if ww is not None:
             n = ww.n_owned
-            bed_extra = self.soil_depth_at(ww.x[:n], ws)[ww.src] if ws is not None else 0.0
+            bed_extra = ww.spread(self.soil_depth_at(ww.x[:n], ws)) if ws is not None else 0.0
             ww.eta = self.own_elevation(ww) + ww.h + bed_extra
             h_other = bed_extra[:n] if ws is not None else 0.0
 
@@ -251,7 +274,7 @@ class Simulation:
             z = self.own_elevation(ws)
             if ww is not None:
                 eta_w, wet = self.water_surface_at(ws.x[:n], ww)
-                hw = np.where(wet, np.maximum(eta_w - z[:n] - ws.h[:n], 0.0), 0.0)[ws.src]
+                hw = ws.spread(np.where(wet, np.maximum(eta_w - z[:n] - ws.h[:n], 0.0), 0.0))
             else:
                 hw = np.zeros(len(ws.x))
             ws.eta = z + ws.h + self.r * hw
@@ -314,7 +337,7 @@ class Simulation:
             # conservative bulk (wet, flat bed, full kernel): summation depth, pair pressure
             water.full_kernel(wk.x, wk.l, deficit, moments, wk.start, wk.nbr, n, self.num.l_factor)
             bulk = water.bulk_rates(
-                wk.x, wk.v, wk.V, wk.h, wk.l, moments[wk.src], fk, grad_eta, accel, dlnh,
+                wk.x, wk.v, wk.V, wk.h, wk.l, wk.spread(moments), fk, grad_eta, accel, dlnh,
                 wk.start, wk.nbr, n, self.g, self.c_lattice, self.num.depth_floor,
             )  # fmt: skip
             accel -= self.g * np.where(bulk, 0.0, drop)[:, None] * deficit
@@ -341,19 +364,27 @@ class Simulation:
         return float(np.min(wk.l[:n] / (c + speed + 1e-300)))
 
     def _check_term(self, name: str, x, values, term: str) -> None:
-        if math.isfinite(float(np.sum(values))):  # fast path: NaN and inf propagate into the sum
-            return
-        ok = np.isfinite(values)
-        if ok.ndim > 1:
-            ok = ok.all(axis=1)
-        if not ok.all():
-            i = int(np.argmin(ok))
-            gid = int(self.layers[name].gid[i])
-            raise SimulationError(
-                f"non-finite {term} at t={self.t:.6g} s for {name} particle gid={gid} "
-                f"at x={np.asarray(x[i]).tolist()}",
-                {"gid": gid, "term": term, "layer": name},
-            )
+        error = None
+        # fast path: NaN and inf propagate into the sum
+        if not math.isfinite(float(np.sum(values))):
+            ok = np.isfinite(values)
+            if ok.ndim > 1:
+                ok = ok.all(axis=1)
+            if not ok.all():
+                i = int(np.argmin(ok))
+                gid = int(self.layers[name].gid[i])
+                error = (
+                    f"non-finite {term} at t={self.t:.6g} s for {name} particle gid={gid} "
+                    f"at x={np.asarray(x[i]).tolist()}",
+                    {"gid": gid, "term": term, "layer": name},
+                )
+        self._raise_first(error)
+
+    def _raise_first(self, error) -> None:
+        """Raise on every rank the first error (message, diagnostics) any rank found."""
+        error = self.seam.first_error(error)
+        if error is not None:
+            raise SimulationError(*error)
 
     # ------------------------------------------------------------------ step
     def _friction(self, state: dict, dt: float) -> None:
@@ -402,6 +433,7 @@ class Simulation:
         for name, (x1, v1, h1) in s1.items():
             lay = self.layers[name]
             lay.x, lay.v, lay.h = x1, v1, h1
+        self.seam.migrate(self.layers)  # particles that crossed a cut change owner
         self.t += dt
         self.steps += 1
         self.dt = dt
@@ -414,14 +446,16 @@ class Simulation:
         self._check_term(name, x, x, f"{name} position update")
         self._check_term(name, x, v, f"{name} velocity update")
         self._check_term(name, x, h, f"{name} depth update")
+        error = None
         if np.any(h <= 0.0):
             i = int(np.argmax(h <= 0.0))
             gid = int(self.layers[name].gid[i])
-            raise SimulationError(
+            error = (
                 f"non-positive depth at t={self.t:.6g} s for {name} particle gid={gid}",
                 {"gid": gid, "term": "depth", "layer": name},
             )
-        if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:
+        self._raise_first(error)
+        if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
             raise SimulationError(
                 f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
                 f" at t={self.t:.6g} s",
@@ -431,7 +465,8 @@ class Simulation:
     # ------------------------------------------------------------------ diagnostics
     def volume(self, name: str = "water") -> float:
         """Total volume of layer ``name``, global."""
-        return self.seam.sum(float(self.layers[name].V.sum()))
+        lay = self.layers[name]
+        return self.seam.ordered_total(lay.gid, lay.V)
 
     def particle_count(self) -> int:
         """Particles of all layers on all ranks."""
@@ -449,16 +484,18 @@ class Simulation:
         pts = np.asarray(points, float).reshape(-1, self.dim)
         nq = 2 + self.dim
         out = np.full((len(pts), nq), np.nan)
-        if lay.n == 0 or len(pts) == 0:
+        if len(pts) == 0:
             return out
+        # collective: every rank evaluates the gauges in its own region
         wk = self.sources(name, lay.x, lay.v, lay.h)
-        eta = self.surface(name)
-        eta = eta[wk.src]
-        lt = np.full(len(pts), float(wk.l.max()))
+        eta = wk.spread(self.surface(name))
+        mine = self.seam.owns(pts)
+        l_max = self.seam.max(float(wk.l.max(initial=0.0)))
+        lt = np.full(len(pts), l_max)
         start, nbr = neighbour_list(pts, lt, wk.x, wk.l, wk.cells, exclude_self=False)
         vals = np.column_stack([eta, wk.h, wk.v])
         area = wk.V / wk.h
-        for g in range(len(pts)):
+        for g in np.flatnonzero(mine):
             js = nbr[start[g] : start[g + 1]]
             if len(js) == 0:
                 continue
@@ -466,7 +503,7 @@ class Simulation:
             wts = w_array(r, wk.l[js], self.dim) * area[js]
             if wts.sum() > 0:
                 out[g] = wts @ vals[js] / wts.sum()
-        return out
+        return self.seam.pick(out, mine)
 
     def surface(self, name: str = "water") -> np.ndarray:
         """Top of layer ``name`` at its particles: Z (+ h_s) + h for water, Z + h_s for soil."""
@@ -476,3 +513,20 @@ class Simulation:
             ws = self.sources("soil", self.soil.x, self.soil.v, self.soil.h)
             top = top + self.soil_depth_at(lay.x, ws)
         return top
+
+    # ------------------------------------------------------------------ output
+    def gathered(self, name: str) -> dict | None:
+        """Layer ``name`` of all ranks on rank 0, sorted by gid, with its surface ``eta``.
+
+        Collective; None on the other ranks.
+        """
+        lay = self.layers[name]
+        arrays = dict(lay.arrays(), eta=self.surface(name))
+        return self.seam.gather_sorted(lay.gid, arrays)
+
+    def globalise(self) -> None:
+        """Every rank gets all particles, sorted by gid, and runs serially from then on
+        (end-of-run metrics and plots see exactly the serial run's arrays)."""
+        self.seam = self.seam.globalise(self.layers)
+        self.water = self.layers.get("water")
+        self.soil = self.layers.get("soil")

@@ -41,6 +41,74 @@ class Seam:
     def is_root(self) -> bool:
         return self.rank == 0
 
+    # -------------------------------------------------------- decomposition hooks
+    # One process (and the replicated fallback) owns every particle: these
+    # defaults are the serial behaviour.  parsph.parallel.strips overrides them.
+    def distribute(self, layers: dict, extent) -> None:
+        """Keep only this rank's particles of ``layers`` (every rank holds all of them)."""
+
+    def halo(self, x: np.ndarray, width: float) -> Halo:
+        """Which owned particles (positions ``x``) other ranks need as ghosts within ``width``."""
+        return NO_HALO
+
+    def migrate(self, layers: dict) -> None:
+        """Hand particles that left this rank's region to their new owners (after a step)."""
+
+    def owns(self, points: np.ndarray) -> np.ndarray:
+        """Which ``points`` (n, dim) lie in this rank's region (one rank owns each point)."""
+        return np.ones(len(points), bool)
+
+    def pick(self, values: np.ndarray, mine: np.ndarray) -> np.ndarray:
+        """Rows of ``values`` from the rank that owns each row (``mine``), on every rank."""
+        return np.asarray(values)
+
+    def ordered_total(self, gid: np.ndarray, values: np.ndarray) -> float:
+        """Sum of ``values`` over all ranks in global-id order: independent of the rank count."""
+        return float(np.asarray(values)[np.argsort(gid, kind="stable")].sum())
+
+    def gather_sorted(self, gid: np.ndarray, arrays: dict) -> dict | None:
+        """``arrays`` (with ``gid``) from every rank on rank 0, sorted by gid; None elsewhere."""
+        order = np.argsort(gid, kind="stable")
+        return {k: np.asarray(a)[order] for k, a in arrays.items()}
+
+    def first_error(self, error):
+        """The first (lowest-rank) non-None ``error`` of all ranks, on every rank.
+
+        Collective: every rank calls it at the same point, so an error found on
+        one rank stops all of them together instead of leaving the others waiting.
+        """
+        return error
+
+    def globalise(self, layers: dict) -> Seam:
+        """Give every rank all particles (sorted by gid); returns the seam to use from then on."""
+        return self
+
+
+class Halo:
+    """Remote ghosts of one evaluation: owned indices sent to each peer, counts received.
+
+    :meth:`extend` returns per-particle values of the owned particles followed by
+    those of the remote ghosts (peers in rank order, each in its send order).
+    The serial halo has no peers and :meth:`extend` returns its argument.
+    """
+
+    def __init__(self, seam=None, peers=(), send=(), recv=()):
+        self.seam = seam
+        self.peers = list(peers)
+        self.send = list(send)
+        self.recv = [int(c) for c in recv]
+        self.n_remote = int(sum(self.recv))
+
+    def extend(self, owned: np.ndarray) -> np.ndarray:
+        """``owned`` values followed by the remote ghosts' values."""
+        owned = np.asarray(owned)
+        if not self.peers:
+            return owned
+        return np.concatenate([owned, self.seam.exchange(self, owned)])
+
+
+NO_HALO = Halo()
+
 
 class SerialSeam(Seam):
     """One process: reductions are identities, there are no remote ghosts."""
@@ -158,7 +226,8 @@ def launched_by_mpi() -> bool:
 
 
 def make_seam(force_serial: bool = False) -> Seam:
-    """The MPI seam when started by an MPI launcher with mpi4py available, else serial."""
+    """The strip decomposition when started by an MPI launcher with more than one rank
+    and mpi4py available, else serial."""
     if force_serial or not launched_by_mpi():
         return SerialSeam()
     try:
@@ -167,4 +236,6 @@ def make_seam(force_serial: bool = False) -> Seam:
         return SerialSeam()
     if seam.size == 1:
         return SerialSeam()
-    return seam
+    from parsph.parallel.strips import StripSeam
+
+    return StripSeam(seam.comm)

@@ -1,0 +1,318 @@
+"""Domain decomposition into strips along the channel (DESIGN.md section 6).
+
+Rank k owns the particles (of every layer) whose abscissa ``s`` lies in its
+strip ``cuts[k] <= s < cuts[k + 1]`` (``cuts[0] = -inf``, ``cuts[P] = +inf``).
+For a straight channel ``s`` is one coordinate (the longest side of the
+terrain extent); a strip is then a slab of the plane and the distance of a
+point to a strip is a true distance in the plane.
+
+* **Halo.**  A rank's *region* is its strip widened to every particle it
+  owns at the time (particles drift out of the strip during a step until
+  they migrate).  Every owned particle within ``width`` of another rank's
+  region is sent to it as a ghost, both layers, with buffer-based
+  non-blocking calls (``Isend``/``Irecv`` on NumPy arrays) to the ranks whose
+  regions lie within ``width`` of ours: the neighbouring strips, and more
+  only if strips are narrower than the halo.  Quantities an owner computes
+  for its particles (moments, cross-layer depths) reach the ghosts through
+  :meth:`parsph.parallel.seam.Halo.extend` over the same lists.
+* **Migration.**  After a step, particles whose ``s`` left the strip move to
+  the neighbouring rank in that direction, hop by hop until every particle
+  sits on its owner (one hop unless a strip is narrower than a step).
+* **Load balance.**  Cuts are placed at quantiles of ``s`` over the particles
+  of all layers; when the largest rank holds more than ``1 + imbalance``
+  times the mean count, the cuts are recomputed (logged on rank 0) and the
+  particles migrate.
+* Empty strips and ranks without particles take part in every exchange with
+  empty buffers.
+
+Nothing in the physics depends on where the cuts are: every particle sees the
+same neighbours in the same canonical order on any number of ranks, so the
+results are bitwise those of one rank.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from parsph.parallel.seam import NO_HALO, Halo, MpiSeam, ReplicatedSeam, Seam
+
+log = logging.getLogger("parsph.parallel")
+
+TAG_HALO = 11
+TAG_MIGRATE = 12
+SKIN = 1.01  # halo widened by 1 %: distances that round to the width still get their ghosts
+
+
+def balanced_cuts(s: np.ndarray, parts: int) -> np.ndarray:
+    """Cuts ``(parts + 1,)`` that split the abscissae ``s`` into ``parts`` equal counts.
+
+    Inner cuts sit half-way between the two particles on either side of each
+    quantile; the outer cuts are infinite, so every point has an owner.
+    """
+    s = np.sort(np.asarray(s, float))
+    n = len(s)
+    cuts = np.empty(parts + 1)
+    cuts[0], cuts[parts] = -math.inf, math.inf
+    for k in range(1, parts):
+        i = (k * n) // parts
+        if n == 0:
+            cuts[k] = 0.0
+        elif i <= 0:
+            cuts[k] = s[0]
+        elif i >= n:
+            cuts[k] = math.nextafter(s[-1], math.inf)
+        else:
+            cuts[k] = 0.5 * (s[i - 1] + s[i]) if s[i] > s[i - 1] else s[i]
+    return np.maximum.accumulate(cuts)
+
+
+def owner(s: np.ndarray, cuts: np.ndarray) -> np.ndarray:
+    """Rank owning each abscissa ``s``: the k with ``cuts[k] <= s < cuts[k + 1]``."""
+    return np.searchsorted(cuts[1:-1], s, side="right").astype(np.int64)
+
+
+def gap(lo: np.ndarray, hi: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Distance from abscissae ``s`` to the interval ``[lo, hi]`` (0 inside)."""
+    return np.maximum(np.maximum(lo - s, s - hi), 0.0)
+
+
+class StripSeam(MpiSeam):
+    """The MPI seam with the strip decomposition behind it.
+
+    ``imbalance``: re-cut when the largest particle count exceeds the mean by
+    this fraction.  ``cuts``: the first inner cuts (``size - 1`` abscissae,
+    ascending) instead of balanced ones, for tests.  ``stats`` accumulates
+    communication time (s), halo ghosts received, particles sent away by
+    migration and re-cuts, for benchmarks.
+    """
+
+    def __init__(self, comm=None, imbalance: float = 0.10, cuts=None):
+        super().__init__(comm)
+        self.imbalance = imbalance
+        self._first_cuts = None if cuts is None else [float(c) for c in cuts]
+        if self._first_cuts is not None and len(self._first_cuts) != self.size - 1:
+            raise ValueError(f"{self.size} strips need {self.size - 1} cuts")
+        self.axis = 0
+        self.cuts: np.ndarray | None = None
+        self._region = None  # (P, 2) regions of the current evaluation
+        self.stats = {"comm_s": 0.0, "halo_recv": 0, "halo_calls": 0, "migrated": 0, "recuts": 0}
+
+    # ------------------------------------------------------------ geometry
+    def abscissa(self, x: np.ndarray) -> np.ndarray:
+        """Abscissa along the channel of positions ``x`` (n, dim)."""
+        return np.asarray(x, float)[:, self.axis]
+
+    def owns(self, points: np.ndarray) -> np.ndarray:
+        if self.cuts is None:
+            return np.ones(len(points), bool)
+        return owner(self.abscissa(np.asarray(points, float)), self.cuts) == self.rank
+
+    # ------------------------------------------------------------ distribution
+    def distribute(self, layers: dict, extent) -> None:
+        """Cut the channel (every rank holds every particle) and keep this rank's share."""
+        sides = [hi - lo for lo, hi in extent]
+        self.axis = int(np.argmax(sides))
+        s = np.concatenate([self.abscissa(lay.x) for lay in layers.values()])
+        if self._first_cuts is None:
+            self.cuts = balanced_cuts(s, self.size)
+        else:
+            self.cuts = np.array([-math.inf] + sorted(self._first_cuts) + [math.inf])
+        for lay in layers.values():
+            lay.take(np.flatnonzero(owner(self.abscissa(lay.x), self.cuts) == self.rank))
+        if self.is_root:
+            log.info("strips along axis %d, cuts %s", self.axis, self.cuts[1:-1].tolist())
+
+    def _regions(self, x: np.ndarray) -> np.ndarray:
+        """Every rank's region ``(P, 2)``: its strip widened to the particles it holds."""
+        s = self.abscissa(x)
+        lo = min(self.cuts[self.rank], float(s.min(initial=math.inf)))
+        hi = max(self.cuts[self.rank + 1], float(s.max(initial=-math.inf)))
+        out = np.empty((self.size, 2))
+        self.comm.Allgather(np.array([lo, hi]), out)
+        return out
+
+    # ------------------------------------------------------------ halo
+    def halo(self, x: np.ndarray, width: float) -> Halo:
+        """Send lists for the owned positions ``x``: every particle within ``width`` of a
+        peer's region goes to that peer (collective)."""
+        if self.cuts is None:
+            return NO_HALO
+        t0 = time.perf_counter()
+        width = SKIN * width
+        reg = self._regions(x)
+        me = reg[self.rank]
+        s = self.abscissa(x)
+        peers, send = [], []
+        for k in range(self.size):
+            if k == self.rank:
+                continue
+            # symmetric test on both sides: the regions lie within the width of each other
+            if max(reg[k, 0] - me[1], me[0] - reg[k, 1], 0.0) < width:
+                peers.append(k)
+                send.append(np.flatnonzero(gap(reg[k, 0], reg[k, 1], s) < width))
+        counts = self._swap_counts(peers, [len(i) for i in send], TAG_HALO)
+        halo = Halo(self, peers, send, counts)
+        self.stats["halo_recv"] += halo.n_remote
+        self.stats["halo_calls"] += 1
+        self.stats["comm_s"] += time.perf_counter() - t0
+        return halo
+
+    def _swap_counts(self, peers, counts, tag) -> list[int]:
+        out = [np.zeros(1, np.int64) for _ in peers]
+        reqs = [self.comm.Irecv(b, source=p, tag=tag) for b, p in zip(out, peers)]
+        sent = [np.array([c], np.int64) for c in counts]
+        reqs += [self.comm.Isend(b, dest=p, tag=tag) for b, p in zip(sent, peers)]
+        self.MPI.Request.Waitall(reqs)
+        return [int(b[0]) for b in out]
+
+    def exchange(self, halo: Halo, owned: np.ndarray) -> np.ndarray:
+        """The remote ghosts' values of a per-particle array (owned rows sent to peers)."""
+        t0 = time.perf_counter()
+        owned = np.asarray(owned)
+        tail = owned.shape[1:]
+        bufs = [np.empty((c,) + tail, owned.dtype) for c in halo.recv]
+        reqs = [
+            self.comm.Irecv(b, source=p, tag=TAG_HALO) for b, p in zip(bufs, halo.peers) if len(b)
+        ]
+        outs = [np.ascontiguousarray(owned[i]) for i in halo.send]
+        reqs += [
+            self.comm.Isend(b, dest=p, tag=TAG_HALO) for b, p in zip(outs, halo.peers) if len(b)
+        ]
+        self.MPI.Request.Waitall(reqs)
+        self.stats["comm_s"] += time.perf_counter() - t0
+        if not bufs:
+            return owned[:0]
+        return np.concatenate(bufs)
+
+    # ------------------------------------------------------------ migration
+    def migrate(self, layers: dict) -> None:
+        """Move particles that left the strip to their owners, then re-cut if unbalanced."""
+        if self.cuts is None:
+            return
+        self._migrate(layers)
+        counts = np.empty(self.size, np.int64)
+        mine = sum(lay.n for lay in layers.values())
+        self.comm.Allgather(np.array([mine], np.int64), counts)
+        mean = counts.sum() / self.size
+        if mean > 0 and counts.max() > (1.0 + self.imbalance) * mean:
+            self.recut(layers, counts)
+
+    def recut(self, layers: dict, counts=None) -> None:
+        """Balance the cuts on the abscissae of all particles of all layers, then migrate."""
+        t0 = time.perf_counter()
+        s = np.concatenate([self.abscissa(lay.x) for lay in layers.values()])
+        s_all = self._allgatherv(s)
+        old = self.cuts
+        self.cuts = balanced_cuts(s_all, self.size)
+        self.stats["recuts"] += 1
+        self.stats["comm_s"] += time.perf_counter() - t0
+        if self.is_root:
+            log.info(
+                "re-cut: counts %s (imbalance %.1f %%), cuts %s -> %s",
+                None if counts is None else counts.tolist(),
+                0.0 if counts is None else 100.0 * (counts.max() / counts.mean() - 1.0),
+                old[1:-1].tolist(),
+                self.cuts[1:-1].tolist(),
+            )
+        self._migrate(layers)
+
+    def _migrate(self, layers: dict) -> None:
+        t0 = time.perf_counter()
+        while True:
+            dest = {k: owner(self.abscissa(lay.x), self.cuts) for k, lay in layers.items()}
+            away = sum(int(np.count_nonzero(d != self.rank)) for d in dest.values())
+            if self.max(float(away)) == 0.0:
+                break
+            for name, lay in layers.items():
+                self._hop(lay, dest[name])
+        self.stats["comm_s"] += time.perf_counter() - t0
+
+    def _hop(self, lay, dest: np.ndarray) -> None:
+        """One hop: particles bound for lower ranks go to rank - 1, higher to rank + 1."""
+        peers, idx = [], []
+        if self.rank > 0:
+            peers.append(self.rank - 1)
+            idx.append(np.flatnonzero(dest < self.rank))
+        if self.rank < self.size - 1:
+            peers.append(self.rank + 1)
+            idx.append(np.flatnonzero(dest > self.rank))
+        counts = self._swap_counts(peers, [len(i) for i in idx], TAG_MIGRATE)
+        arrays = lay.arrays()
+        got = {k: [] for k in arrays}
+        for key, a in arrays.items():
+            bufs = [np.empty((c,) + a.shape[1:], a.dtype) for c in counts]
+            reqs = [
+                self.comm.Irecv(b, source=p, tag=TAG_MIGRATE) for b, p in zip(bufs, peers) if len(b)
+            ]
+            outs = [np.ascontiguousarray(a[i]) for i in idx]
+            reqs += [
+                self.comm.Isend(b, dest=p, tag=TAG_MIGRATE) for b, p in zip(outs, peers) if len(b)
+            ]
+            self.MPI.Request.Waitall(reqs)
+            got[key] = bufs
+        stay = np.ones(lay.n, bool)
+        for i in idx:
+            stay[i] = False
+        keep = np.flatnonzero(stay)
+        for key, a in arrays.items():
+            setattr(lay, key, np.ascontiguousarray(np.concatenate([a[keep]] + got[key])))
+        self.stats["migrated"] += int(sum(len(i) for i in idx))  # sent
+
+    # ------------------------------------------------------------ gathers
+    def _allgatherv(self, a: np.ndarray) -> np.ndarray:
+        a = np.ascontiguousarray(a)
+        counts = np.empty(self.size, np.int64)
+        self.comm.Allgather(np.array([a.shape[0]], np.int64), counts)
+        per = int(np.prod(a.shape[1:])) if a.ndim > 1 else 1
+        out = np.empty((int(counts.sum()),) + a.shape[1:], a.dtype)
+        self.comm.Allgatherv(a, (out, (counts * per).tolist()))
+        return out
+
+    def pick(self, values: np.ndarray, mine: np.ndarray) -> np.ndarray:
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        allv = np.empty((self.size,) + values.shape)
+        self.comm.Allgather(values, allv)
+        allm = np.empty((self.size, len(mine)), np.bool_)
+        self.comm.Allgather(np.ascontiguousarray(mine, np.bool_), allm)
+        out = np.full(values.shape, np.nan)
+        for g in range(len(mine)):
+            ranks = np.flatnonzero(allm[:, g])
+            if len(ranks):
+                out[g] = allv[ranks[0], g]
+        return out
+
+    def ordered_total(self, gid: np.ndarray, values: np.ndarray) -> float:
+        g = self.gather(np.asarray(gid, np.int64))
+        v = self.gather(np.asarray(values, np.float64))
+        total = float(v[np.argsort(g, kind="stable")].sum()) if self.is_root else None
+        return float(self.comm.bcast(total, root=0))
+
+    def gather_sorted(self, gid: np.ndarray, arrays: dict) -> dict | None:
+        g = self.gather(np.asarray(gid, np.int64))
+        got = {k: self.gather(np.asarray(a)) for k, a in arrays.items()}
+        if not self.is_root:
+            return None
+        order = np.argsort(g, kind="stable")
+        return {k: a[order] for k, a in got.items()}
+
+    def first_error(self, error):
+        flags = np.empty(self.size, np.int64)
+        self.comm.Allgather(np.array([0 if error is None else 1], np.int64), flags)
+        if not flags.any():
+            return None
+        first = int(np.argmax(flags))
+        return self.comm.bcast(error if self.rank == first else None, root=first)
+
+    def globalise(self, layers: dict) -> Seam:
+        """All particles on every rank, sorted by gid; the replicated seam from then on."""
+        for lay in layers.values():
+            arrays = {k: self._allgatherv(a) for k, a in lay.arrays().items()}
+            order = np.argsort(arrays["gid"], kind="stable")
+            for k, a in arrays.items():
+                setattr(lay, k, np.ascontiguousarray(a[order]))
+        self.cuts = None
+        return ReplicatedSeam(self)
