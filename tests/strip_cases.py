@@ -48,7 +48,7 @@ def final_state(name: str, sets: dict, seam=None, threads: int | None = None) ->
             r.builtin.on_step(sim, state)
             if len(gauges):
                 samples.append(sim.sample(gauges))
-        stats = dict(getattr(sim.seam, "stats", {}))
+        stats = {k: sim.seam.sum(float(v)) for k, v in getattr(sim.seam, "stats", {}).items()}
         sim.globalise()
         metrics, _ = r.builtin.metrics(sim, state)
     finally:

@@ -44,8 +44,8 @@ def test_mpi_reductions_and_global_dt():
 
 @pytest.mark.mpi(min_size=2)
 def test_cli_under_mpi_gives_the_serial_result_once(tmp_path, capsys):
-    """``mpiexec -n 2 parsph run`` (replicated until the decomposition lands): one
-    summary.json, written by rank 0, with the serial run's numbers bit for bit."""
+    """``mpiexec -n 2 parsph run`` (strip decomposition): one summary.json, written by
+    rank 0, with the serial run's numbers bit for bit."""
     import json
 
     from mpi4py import MPI
@@ -60,7 +60,6 @@ def test_cli_under_mpi_gives_the_serial_result_once(tmp_path, capsys):
     assert main(args + ["--out", out + "/mpi"]) == 0
     comm.Barrier()
     if comm.rank == 0:
-        assert "no domain decomposition" in capsys.readouterr().err
         s = json.loads((Path(out) / "mpi" / "summary.json").read_text())
         assert s["ranks"] == comm.size and s["status"] == "completed"
         ref = run(

@@ -1,0 +1,215 @@
+"""Strip decomposition: cuts, and bitwise-identical results on any number of ranks.
+
+Run the MPI tests with ``mpiexec -n 2 python -m pytest --with-mpi -m mpi``;
+the 3- and 4-rank runs (``slow``) launch ``mpiexec`` themselves.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+from strip_cases import CASES, differences, final_state
+
+from parsph.parallel.strips import balanced_cuts, gap, owner
+
+HERE = Path(__file__).parent
+
+
+# ------------------------------------------------------------------ serial units
+def test_balanced_cuts_split_counts_evenly_and_cover_the_line():
+    s = np.arange(10.0)
+    cuts = balanced_cuts(s, 4)
+    assert cuts[0] == -math.inf and cuts[-1] == math.inf
+    assert cuts[1:-1].tolist() == [1.5, 4.5, 6.5]
+    assert np.bincount(owner(s, cuts), minlength=4).tolist() == [2, 3, 2, 3]
+
+
+def test_cuts_with_fewer_particles_than_strips_leave_strips_empty():
+    cuts = balanced_cuts(np.array([1.0, 2.0]), 4)
+    counts = np.bincount(owner(np.array([1.0, 2.0]), cuts), minlength=4)
+    assert counts.sum() == 2 and (counts == 0).sum() == 2
+    assert np.all(np.diff(cuts) >= 0)
+    assert balanced_cuts(np.empty(0), 3)[1:-1].tolist() == [0.0, 0.0]
+
+
+def test_gap_is_the_distance_to_an_interval():
+    assert gap(1.0, 2.0, np.array([0.0, 1.5, 3.5])).tolist() == [1.0, 0.0, 1.5]
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 Numba threads")
+def test_bouchut_lake_independent_of_thread_count():
+    """The second level of parallelism: 1 and 2 Numba threads, both layers, bitwise."""
+    sets = CASES["bouchut-lake"]
+    a = final_state("bouchut-lake", sets, threads=1)
+    b = final_state("bouchut-lake", sets, threads=2)
+    assert differences(a, b) == []
+
+
+# ------------------------------------------------------------------ 2 ranks, in process
+def _strip_seam(**kw):
+    from mpi4py import MPI
+
+    from parsph.parallel.strips import StripSeam
+
+    return StripSeam(MPI.COMM_WORLD, **kw)
+
+
+def _serial_on_root(name, sets, comm):
+    return final_state(name, sets, threads=1) if comm.rank == 0 else None
+
+
+def _check_bitwise(name, sets, **seam_kw):
+    # one Numba thread per rank: spinning thread pools on an oversubscribed machine crawl
+    seam = _strip_seam(**seam_kw)
+    got = final_state(name, sets, seam=seam, threads=1)
+    ref = _serial_on_root(name, sets, seam.comm)
+    if seam.rank == 0:
+        assert differences(ref, got) == [], name
+    return got
+
+
+@pytest.mark.mpi(min_size=2)
+def test_bouchut_lake_bitwise_with_particles_crossing_cuts():
+    """Both layers, cuts inside the sliding soil: particles migrate, results stay bitwise."""
+    from mpi4py import MPI
+
+    n = MPI.COMM_WORLD.size
+    cuts = np.linspace(2.2, 3.0, n + 1)[1:] if n > 1 else []
+    got = _check_bitwise("bouchut-lake", CASES["bouchut-lake"], cuts=cuts[: n - 1], imbalance=9e9)
+    assert got["migrated"] > 0 and got["recuts"] == 0
+
+
+@pytest.mark.mpi(min_size=2)
+def test_bouchut_lake_bitwise_through_recuts():
+    """Unbalanced first cuts are re-cut (logged) at the first step: still bitwise."""
+    from mpi4py import MPI
+
+    n = MPI.COMM_WORLD.size
+    cuts = [2.6 + 0.1 * k for k in range(n - 1)]
+    got = _check_bitwise("bouchut-lake", CASES["bouchut-lake"], cuts=cuts, imbalance=0.1)
+    assert got["recuts"] > 0 and got["migrated"] > 0
+
+
+@pytest.mark.mpi(min_size=2)
+def test_bouchut_lake_bitwise_with_an_empty_rank():
+    """All particles on rank 0 and gauges there: the other ranks own nothing, nothing breaks."""
+    from mpi4py import MPI
+
+    n = MPI.COMM_WORLD.size
+    got = _check_bitwise(
+        "bouchut-lake", CASES["bouchut-lake"], cuts=[50.0 + k for k in range(n - 1)], imbalance=9e9
+    )
+    assert got["migrated"] == 0
+
+
+@pytest.mark.mpi(min_size=2)
+def test_thacker_2d_bitwise_with_particles_crossing_the_cut():
+    """2D water over a paraboloid, walls all round, strips along x cut through the basin."""
+    from mpi4py import MPI
+
+    n = MPI.COMM_WORLD.size
+    cuts = np.linspace(1.0, 3.0, n + 1)[1:-1] if n > 2 else [2.0]
+    got = _check_bitwise("thacker", CASES["thacker"], cuts=cuts[: n - 1], imbalance=9e9)
+    assert got["migrated"] > 0
+
+
+@pytest.mark.mpi(min_size=2)
+def test_an_error_on_one_rank_stops_every_rank_with_its_message():
+    from mpi4py import MPI
+
+    from parsph.run import resolve
+    from parsph.simulation import Simulation, SimulationError
+
+    comm = MPI.COMM_WORLD
+    sim = Simulation(resolve("bouchut-lake", CASES["bouchut-lake"]).scene, seam=_strip_seam())
+    if comm.rank == comm.size - 1 and sim.water.n:
+        sim.water.v[0, 0] = np.nan  # only the last rank goes bad
+    with pytest.raises(SimulationError) as err:
+        sim.step()
+    messages = comm.allgather(str(err.value))
+    assert len(set(messages)) == 1 and "non-finite" in messages[0]
+
+
+@pytest.mark.mpi(min_size=2)
+def test_cli_under_mpi_gives_the_serial_answer_to_the_bit(tmp_path):
+    """``mpiexec -n N parsph run bouchut-lake``: one summary.json (rank 0) and a final
+    snapshot equal, field by field, to the serial run's."""
+    import json
+
+    import h5py
+    from mpi4py import MPI
+
+    from parsph.cli import main
+
+    comm = MPI.COMM_WORLD
+    out = Path(comm.bcast(str(tmp_path) if comm.rank == 0 else None))
+    sets = [a for k, v in CASES["bouchut-lake"].items() for a in ("--set", f"{k}={v}")]
+    args = ["run", "bouchut-lake", "--quiet"] + sets
+    assert main(args + ["--out", str(out / "mpi")]) == 0
+    comm.Barrier()
+    if comm.rank != 0:
+        return
+    serial = subprocess.run(
+        [sys.executable, "-m", "parsph.cli"] + args + ["--out", str(out / "serial")],
+        env={k: v for k, v in os.environ.items() if not k.startswith(("PMI", "HYDI", "MPI"))},
+        capture_output=True,
+        text=True,
+    )
+    assert serial.returncode == 0, serial.stderr
+    s = json.loads((out / "mpi" / "summary.json").read_text())
+    ref = json.loads((out / "serial" / "summary.json").read_text())
+    assert s["ranks"] == comm.size and ref["ranks"] == 1
+    for key in ("metrics", "steps", "t_end", "particles", "dt_min"):
+        assert s[key] == ref[key], key
+    (snap,) = sorted((out / "mpi" / "snapshots").glob("*.h5"))[-1:]
+    with h5py.File(snap) as a, h5py.File(out / "serial" / "snapshots" / snap.name) as b:
+        keys = []
+        a.visit(lambda k: keys.append(k) if isinstance(a[k], h5py.Dataset) else None)
+        assert keys
+        for k in keys:
+            assert np.array_equal(a[k][()], b[k][()]), k
+
+
+# ------------------------------------------------------------------ 3 and 4 ranks
+def _mpiexec():
+    exe = Path(sys.executable).parent / "mpiexec"
+    return str(exe) if exe.exists() else shutil.which("mpiexec")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ranks", [3, 4])
+@pytest.mark.parametrize(
+    "name, opts",
+    [
+        ("bouchut-lake", {3: ["cuts=2.3,2.8"], 4: ["cuts=2.6,2.61,2.62"]}),  # narrow strips
+        ("thacker", {3: ["cuts=1.5,2.5"], 4: ["imbalance=0.01"]}),  # re-cuts
+    ],
+)
+def test_bitwise_on_3_and_4_ranks(tmp_path, name, opts, ranks):
+    """Oversubscribed runs (this machine has 2 cores) against the serial run, bit for bit."""
+    pytest.importorskip("mpi4py")
+    mpiexec = _mpiexec()
+    if mpiexec is None:
+        pytest.skip("no mpiexec")
+    path = tmp_path / f"{name}_{ranks}.npz"
+    extra = opts[ranks] + (["imbalance=9e9"] if opts[ranks][0].startswith("cuts") else [])
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent), NUMBA_NUM_THREADS="1")
+    cmd = [mpiexec, "-n", str(ranks), sys.executable, str(HERE / "strip_cases.py"), name]
+    proc = subprocess.run(
+        cmd + [str(path)] + extra, env=env, capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = dict(np.load(path))
+    ref = final_state(name, CASES[name])
+    assert differences(ref, got) == []
+    assert got["migrated"] > 0
+    if "imbalance=0.01" in extra:
+        assert got["recuts"] > 0
