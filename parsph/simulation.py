@@ -121,7 +121,10 @@ class Simulation:
             )
             self.layers = {"water": water_layer, **self.layers}
         # every rank seeded every particle (same gids everywhere); keep this rank's share
-        self.seam.distribute(self.layers, self.extent)
+        gauges = np.array([g.position for g in scene.gauges], float).reshape(-1, self.dim)
+        self.seam.distribute(
+            self.layers, self.extent, gauges, scene.params.get("centre_line") or None
+        )
         self.water = self.layers.get("water")
         self.soil = self.layers.get("soil")
         self.coupled = self.water is not None and self.soil is not None

@@ -26,6 +26,8 @@ CASES = {
     },
     # 2D water, moving shoreline, walls all round
     "thacker": {"water.spacing": "0.1", "params.periods": "0.15"},
+    # 2D, both layers, curved strips along the centre line of a 90 degree bend
+    "river-bend": {"scene.t_end": "0.3"},
 }
 
 

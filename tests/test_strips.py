@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from strip_cases import CASES, differences, final_state
 
-from parsph.parallel.strips import balanced_cuts, gap, owner
+from parsph.parallel.strips import balanced_cuts, centre_line_abscissa, gap, owner
 
 HERE = Path(__file__).parent
 
@@ -42,6 +42,19 @@ def test_cuts_with_fewer_particles_than_strips_leave_strips_empty():
 
 def test_gap_is_the_distance_to_an_interval():
     assert gap(1.0, 2.0, np.array([0.0, 1.5, 3.5])).tolist() == [1.0, 0.0, 1.5]
+
+
+def test_centre_line_abscissa_is_the_arc_length_of_the_nearest_point():
+    t = np.linspace(0.0, np.pi / 2, 7)
+    line = np.column_stack([2.0 * np.cos(t), 2.0 * np.sin(t)])
+    seg = np.hypot(*(line[1] - line[0]))
+    # points off the line along the normal at the vertices, inner and outer bank
+    for r in (1.5, 2.0, 2.5):
+        s = centre_line_abscissa(np.column_stack([r * np.cos(t), r * np.sin(t)]), line)
+        np.testing.assert_allclose(s, seg * np.arange(7), rtol=0, atol=1e-12)
+    # beyond the ends: clamped to the end points
+    s = centre_line_abscissa(np.array([[2.0, -1.0], [-1.0, 2.0]]), line)
+    np.testing.assert_allclose(s, [0.0, 6 * seg], atol=1e-12)
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 Numba threads")
@@ -122,6 +135,47 @@ def test_thacker_2d_bitwise_with_particles_crossing_the_cut():
 
 
 @pytest.mark.mpi(min_size=2)
+def test_river_bend_curved_strips_bitwise_with_migration_and_a_recut():
+    """2D, both layers, strips along the centre line of a bend; the first cut sits at the
+    soil's lower end, the sliding soil crosses it and the imbalance triggers a re-cut."""
+    from mpi4py import MPI
+
+    n = MPI.COMM_WORLD.size
+    cuts = np.linspace(1.43, 3.5, n)[: n - 1]
+    got = _check_bitwise("river-bend", CASES["river-bend"], cuts=cuts, imbalance=0.1)
+    assert got["migrated"] > 0 and got["recuts"] > 0
+
+
+@pytest.mark.parametrize("name", ["thacker", "river-bend"])
+@pytest.mark.mpi(min_size=2)
+def test_halo_holds_every_particle_within_the_width_in_the_plane(name):
+    """Against brute force over all pairs: a particle closer than the halo width (true
+    distance) to any particle of another rank is sent to that rank (straight and curved)."""
+    from mpi4py import MPI
+
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    comm = MPI.COMM_WORLD
+    sim = Simulation(resolve(name, CASES[name]).scene, seam=_strip_seam())
+    missing, found = [], 0  # asserted after the collective calls: a failure must not hang
+    for lay in sim.layers.values():
+        for width in (0.15, 0.4):
+            halo = sim.seam.halo(lay.x, width)
+            everyone = comm.allgather(lay.x)
+            for k, xk in enumerate(everyone):
+                if k == comm.rank or len(xk) == 0 or lay.n == 0:
+                    continue
+                d = np.sqrt(((lay.x[:, None, :] - xk[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+                need = set(np.flatnonzero(d < width).tolist())
+                sent = set(halo.send[halo.peers.index(k)].tolist()) if k in halo.peers else set()
+                missing += [(lay.name, k, width)] if not need <= sent else []
+                found += len(need)
+    assert missing == []
+    assert found > 0  # the cut runs through the particles: there is a halo
+
+
+@pytest.mark.mpi(min_size=2)
 def test_an_error_on_one_rank_stops_every_rank_with_its_message():
     from mpi4py import MPI
 
@@ -191,6 +245,7 @@ def _mpiexec():
     [
         ("bouchut-lake", {3: ["cuts=2.3,2.8"], 4: ["cuts=2.6,2.61,2.62"]}),  # narrow strips
         ("thacker", {3: ["cuts=1.5,2.5"], 4: ["imbalance=0.01"]}),  # re-cuts
+        ("river-bend", {3: ["imbalance=0.03"], 4: ["imbalance=0.03"]}),  # curved, re-cuts
     ],
 )
 def test_bitwise_on_3_and_4_ranks(tmp_path, name, opts, ranks):
@@ -211,5 +266,5 @@ def test_bitwise_on_3_and_4_ranks(tmp_path, name, opts, ranks):
     ref = final_state(name, CASES[name])
     assert differences(ref, got) == []
     assert got["migrated"] > 0
-    if "imbalance=0.01" in extra:
+    if "imbalance=0.01" in extra or "imbalance=0.03" in extra:
         assert got["recuts"] > 0

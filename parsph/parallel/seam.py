@@ -44,8 +44,13 @@ class Seam:
     # -------------------------------------------------------- decomposition hooks
     # One process (and the replicated fallback) owns every particle: these
     # defaults are the serial behaviour.  parsph.parallel.strips overrides them.
-    def distribute(self, layers: dict, extent) -> None:
-        """Keep only this rank's particles of ``layers`` (every rank holds all of them)."""
+    def distribute(self, layers: dict, extent, anchors=None, centre_line=None) -> None:
+        """Keep only this rank's particles of ``layers`` (every rank holds all of them).
+
+        ``anchors``: points (gauges) whose owner must see the particles around
+        them; ``centre_line``: the channel's centre line (a polyline) for curved
+        strips, or None for strips along the extent's longest side.
+        """
 
     def halo(self, x: np.ndarray, width: float) -> Halo:
         """Which owned particles (positions ``x``) other ranks need as ghosts within ``width``."""

@@ -4,15 +4,23 @@ Rank k owns the particles (of every layer) whose abscissa ``s`` lies in its
 strip ``cuts[k] <= s < cuts[k + 1]`` (``cuts[0] = -inf``, ``cuts[P] = +inf``).
 For a straight channel ``s`` is one coordinate (the longest side of the
 terrain extent); a strip is then a slab of the plane and the distance of a
-point to a strip is a true distance in the plane.
+point to a strip is a true distance in the plane.  For a river, ``s`` is the
+arc length of the nearest point of the scene's centre line (a polyline,
+``scene.params["centre_line"]``); strips are then curved.
 
-* **Halo.**  A rank's *region* is its strip widened to every particle it
-  owns at the time (particles drift out of the strip during a step until
-  they migrate).  Every owned particle within ``width`` of another rank's
-  region is sent to it as a ghost, both layers, with buffer-based
-  non-blocking calls (``Isend``/``Irecv`` on NumPy arrays) to the ranks whose
-  regions lie within ``width`` of ours: the neighbouring strips, and more
-  only if strips are narrower than the halo.  Quantities an owner computes
+* **Halo.**  Straight strips: a rank's *region* is its strip widened to
+  every particle it owns at the time (particles drift out of the strip
+  during a step until they migrate).  Every owned particle within ``width``
+  of another rank's region is sent to it as a ghost, both layers, with
+  buffer-based non-blocking calls (``Isend``/``Irecv`` on NumPy arrays) to
+  the ranks whose regions lie within ``width`` of ours: the neighbouring
+  strips, and more only if strips are narrower than the halo.  Curved
+  strips: distances along ``s`` overstate true distances on the inner bank
+  of a bend, so the test is made in the plane: each rank publishes the cells
+  (side ``width``, on a grid anchored at the terrain's corner) that hold its
+  particles and gauges, and a particle goes to every rank with an occupied
+  cell next to (or at) its own cell, which includes every rank that has a
+  particle closer than ``width``.  Quantities an owner computes
   for its particles (moments, cross-layer depths) reach the ghosts through
   :meth:`parsph.parallel.seam.Halo.extend` over the same lists.
 * **Migration.**  After a step, particles whose ``s`` left the strip move to
@@ -75,6 +83,38 @@ def owner(s: np.ndarray, cuts: np.ndarray) -> np.ndarray:
     return np.searchsorted(cuts[1:-1], s, side="right").astype(np.int64)
 
 
+def centre_line_abscissa(x: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Arc length along the polyline ``line`` (m, 2) of the nearest point to each of ``x``.
+
+    Ties between segments go to the first, so the abscissa is the same on every rank.
+    """
+    a, b = line[:-1], line[1:]
+    d = b - a
+    seg = np.sqrt(np.sum(d**2, axis=1))
+    s0 = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    rel = x[:, None, :] - a[None, :, :]
+    t = np.clip(np.sum(rel * d[None], axis=2) / (seg**2)[None], 0.0, 1.0)
+    foot = rel - t[:, :, None] * d[None]
+    j = np.argmin(np.sum(foot**2, axis=2), axis=1)
+    rows = np.arange(len(x))
+    return s0[j] + t[rows, j] * seg[j]
+
+
+def _dilate(cells: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """Linear cell ids ``cells`` and all their neighbours (3^d block), unique."""
+    if len(shape) == 1:
+        c = (cells[:, None] + np.arange(-1, 2)[None]).ravel()
+        return np.unique(c[(c >= 0) & (c < shape[0])])
+    cx, cy = np.divmod(cells, shape[1])
+    out = []
+    for ox in (-1, 0, 1):
+        for oy in (-1, 0, 1):
+            gx, gy = cx + ox, cy + oy
+            ok = (gx >= 0) & (gx < shape[0]) & (gy >= 0) & (gy < shape[1])
+            out.append(gx[ok] * shape[1] + gy[ok])
+    return np.unique(np.concatenate(out))
+
+
 def gap(lo: np.ndarray, hi: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Distance from abscissae ``s`` to the interval ``[lo, hi]`` (0 inside)."""
     return np.maximum(np.maximum(lo - s, s - hi), 0.0)
@@ -93,6 +133,9 @@ class StripSeam(MpiSeam):
     def __init__(self, comm=None, imbalance: float = 0.10, cuts=None):
         super().__init__(comm)
         self.imbalance = imbalance
+        self.line: np.ndarray | None = None  # centre line (m, 2), or None: straight axis
+        self.anchors = np.empty((0, 1))  # points this rank must see around (its gauges)
+        self.lo = None  # lower corner of the terrain extent (cell grid origin)
         self._first_cuts = None if cuts is None else [float(c) for c in cuts]
         if self._first_cuts is not None and len(self._first_cuts) != self.size - 1:
             raise ValueError(f"{self.size} strips need {self.size - 1} cuts")
@@ -104,7 +147,10 @@ class StripSeam(MpiSeam):
     # ------------------------------------------------------------ geometry
     def abscissa(self, x: np.ndarray) -> np.ndarray:
         """Abscissa along the channel of positions ``x`` (n, dim)."""
-        return np.asarray(x, float)[:, self.axis]
+        x = np.asarray(x, float)
+        if self.line is None:
+            return x[:, self.axis]
+        return centre_line_abscissa(x, self.line)
 
     def owns(self, points: np.ndarray) -> np.ndarray:
         if self.cuts is None:
@@ -112,10 +158,18 @@ class StripSeam(MpiSeam):
         return owner(self.abscissa(np.asarray(points, float)), self.cuts) == self.rank
 
     # ------------------------------------------------------------ distribution
-    def distribute(self, layers: dict, extent) -> None:
-        """Cut the channel (every rank holds every particle) and keep this rank's share."""
+    def distribute(self, layers: dict, extent, anchors=None, centre_line=None) -> None:
+        """Cut the channel (every rank holds every particle) and keep this rank's share.
+
+        ``anchors``: points (the gauges) whose owner must see the particles around
+        them; ``centre_line``: polyline of a curved channel (else a straight axis).
+        """
         sides = [hi - lo for lo, hi in extent]
         self.axis = int(np.argmax(sides))
+        self.lo = np.array([lo for lo, _ in extent], float)
+        self.hi = np.array([hi for _, hi in extent], float)
+        if centre_line is not None:
+            self.line = np.asarray(centre_line, float).reshape(-1, 2)  # flat x0, y0, x1, ...
         s = np.concatenate([self.abscissa(lay.x) for lay in layers.values()])
         if self._first_cuts is None:
             self.cuts = balanced_cuts(s, self.size)
@@ -123,8 +177,11 @@ class StripSeam(MpiSeam):
             self.cuts = np.array([-math.inf] + sorted(self._first_cuts) + [math.inf])
         for lay in layers.values():
             lay.take(np.flatnonzero(owner(self.abscissa(lay.x), self.cuts) == self.rank))
+        if anchors is not None and len(anchors):
+            self.anchors = np.asarray(anchors, float).reshape(len(anchors), -1)
         if self.is_root:
-            log.info("strips along axis %d, cuts %s", self.axis, self.cuts[1:-1].tolist())
+            along = "the centre line" if self.line is not None else f"axis {self.axis}"
+            log.info("strips along %s, cuts %s", along, self.cuts[1:-1].tolist())
 
     def _regions(self, x: np.ndarray) -> np.ndarray:
         """Every rank's region ``(P, 2)``: its strip widened to the particles it holds."""
@@ -143,6 +200,9 @@ class StripSeam(MpiSeam):
             return NO_HALO
         t0 = time.perf_counter()
         width = SKIN * width
+        if self.line is not None:
+            peers, send = self._near_cells(x, width)
+            return self._halo(peers, send, t0)
         reg = self._regions(x)
         me = reg[self.rank]
         s = self.abscissa(x)
@@ -154,12 +214,49 @@ class StripSeam(MpiSeam):
             if max(reg[k, 0] - me[1], me[0] - reg[k, 1], 0.0) < width:
                 peers.append(k)
                 send.append(np.flatnonzero(gap(reg[k, 0], reg[k, 1], s) < width))
+        return self._halo(peers, send, t0)
+
+    def _halo(self, peers, send, t0) -> Halo:
         counts = self._swap_counts(peers, [len(i) for i in send], TAG_HALO)
         halo = Halo(self, peers, send, counts)
         self.stats["halo_recv"] += halo.n_remote
         self.stats["halo_calls"] += 1
         self.stats["comm_s"] += time.perf_counter() - t0
         return halo
+
+    def _cell_ids(self, x: np.ndarray, width: float):
+        """Cells (side ``width``) of positions ``x``: linear ids, 2D indices, grid shape."""
+        shape = np.floor((self.hi - self.lo) / width).astype(np.int64) + 1
+        c = np.floor((np.clip(x, self.lo, self.hi) - self.lo) / width).astype(np.int64)
+        c = np.minimum(c, shape - 1)
+        lin = c[:, 0] * shape[1] + c[:, 1] if x.shape[1] == 2 else c[:, 0]
+        return lin, c, shape
+
+    def _near_cells(self, x: np.ndarray, width: float):
+        """Peers and send lists by occupied cells: true distances in the plane.
+
+        Positions are clipped into the extent first (clipping never lengthens a
+        distance), so two points closer than ``width`` sit in the same or in
+        adjacent cells.  The relation is symmetric, so both sides agree on peers.
+        """
+        pts = np.concatenate([x, self.anchors]) if len(self.anchors) else x
+        lin, _, shape = self._cell_ids(pts, width)
+        mine = np.unique(lin)
+        counts = np.empty(self.size, np.int64)
+        self.comm.Allgather(np.array([len(mine)], np.int64), counts)
+        everyone = np.empty(int(counts.sum()), np.int64)
+        self.comm.Allgatherv(mine, (everyone, counts.tolist()))
+        bounds = np.concatenate([[0], np.cumsum(counts)])
+        own_lin = lin[: len(x)]
+        peers, send = [], []
+        for k in range(self.size):
+            if k == self.rank:
+                continue
+            near = _dilate(everyone[bounds[k] : bounds[k + 1]], shape)
+            if np.isin(mine, near).any():
+                peers.append(k)
+                send.append(np.flatnonzero(np.isin(own_lin, near)))
+        return peers, send
 
     def _swap_counts(self, peers, counts, tag) -> list[int]:
         out = [np.zeros(1, np.int64) for _ in peers]

@@ -109,7 +109,7 @@ def l1_rel(area: np.ndarray, value: np.ndarray, exact: np.ndarray, norm: np.ndar
 
 def registry() -> dict[str, BuiltinScene]:
     """All built-in scenes by name, in ``parsph list`` order."""
-    from parsph.scenes import bouchut, dam_break, lake_at_rest, landslide, thacker
+    from parsph.scenes import bouchut, dam_break, lake_at_rest, landslide, river_bend, thacker
 
     scenes = [
         lake_at_rest.LakeAtRest(),
@@ -119,5 +119,6 @@ def registry() -> dict[str, BuiltinScene]:
         landslide.SlidingLayer(),
         landslide.GranularDamBreak(),
         bouchut.BouchutLake(),
+        river_bend.RiverBend(),
     ]
     return {s.name: s for s in scenes}

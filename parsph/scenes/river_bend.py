@@ -1,0 +1,93 @@
+"""A landslide running down a curved channel into a pool: two layers, 2D, a 90 degree bend.
+
+The channel is a quarter annulus around the origin, inner bank at radius
+``r_in`` (2 m), outer bank at ``r_out`` (3 m), walls along both banks and
+across both ends.  The bed falls along the channel,
+Z = ``drop`` (1 - theta / (pi/2)) with theta = atan2(y, x): 1 m over the bend,
+a slope of 1:3.9 on the centre line, steeper on the inner bank.  A block of soil
+(``soil_depth`` 0.1 m deep, Coulomb friction ``delta``) fills the channel for
+theta in [0.05, 0.3] pi/2 and slides round the bend towards still water that
+fills the channel to the level ``level`` (0.3 m) at its lower end.
+
+The channel's centre line (radius (r_in + r_out)/2, ``params.centre_line``,
+flat x0, y0, x1, y1, ...) is
+what the MPI decomposition cuts along: strips are sectors of the bend, and
+particles of both layers cross cuts as the soil slides.
+
+Run::
+
+    parsph run river-bend
+    mpiexec -n 2 parsph run river-bend
+
+Metrics: the soil front's angular position ``front_theta_deg`` (largest theta of
+a soil particle at least 1 mm deep), the largest soil speed ``soil_max_speed``
+and the mass change of both layers (no reference: a smoke and parallel test).
+About 10 s on a laptop core at the default spacing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from parsph.scenes import BuiltinScene, masses
+
+
+def _arc(r: float, t0: float, t1: float, n: int) -> list[list[float]]:
+    return [[r * math.cos(t), r * math.sin(t)] for t in np.linspace(t0, t1, n + 1)]
+
+
+class RiverBend(BuiltinScene):
+    name = "river-bend"
+    summary = "landslide round a 90 deg channel bend into a pool, two layers, 2D (curved strips)"
+    defaults = {
+        "spacing": 0.05,
+        "r_in": 2.0,
+        "r_out": 3.0,
+        "drop": 1.0,
+        "level": 0.3,
+        "soil_depth": 0.1,
+        "delta": 5.0,
+        "t_end": 1.0,
+        "segments": 24,
+    }
+
+    def scene_dict(self, p):
+        q = math.pi / 2
+        n = int(p["segments"])
+        r_in, r_out = p["r_in"], p["r_out"]
+        banks = _arc(r_out, 0.0, q, n) + _arc(r_in, q, 0.0, n)
+        walls = banks + [banks[0]]
+        t0, t1 = 0.05 * q, 0.3 * q
+        block = _arc(r_out, t0, t1, 8) + _arc(r_in, t1, t0, 8)
+        bed = f"{p['drop']!r}*(1 - atan2(y, x)/{q!r})"
+        mid = 0.5 * (r_in + r_out)
+        return {
+            "scene": {"name": self.name, "dim": 2, "t_end": p["t_end"]},
+            "terrain": {"extent": [[0.0, r_out], [0.0, r_out]], "expr": bed},
+            "soil": {
+                "spacing": p["spacing"],
+                "density": 2000.0,
+                "rheology": {"law": "coulomb", "delta": p["delta"]},
+                "regions": [{"kind": "polygon", "vertices": block, "depth": p["soil_depth"]}],
+            },
+            "water": {
+                "spacing": p["spacing"],
+                "regions": [{"kind": "polygon", "vertices": banks, "level": p["level"]}],
+            },
+            "walls": [{"points": walls}],
+            "gauges": [{"name": "pool", "position": [0.3, mid]}],
+            # flat x0, y0, x1, y1, ... (scene parameters are flat arrays)
+            "params": {"centre_line": np.ravel(_arc(mid, -0.1, q + 0.1, 2 * n)).tolist()},
+        }
+
+    def metrics(self, sim, state):
+        lay = sim.soil
+        deep = lay.h >= 1e-3
+        theta = np.degrees(np.arctan2(lay.x[deep, 1], lay.x[deep, 0]))
+        front = sim.seam.max(float(theta.max(initial=-math.inf)))
+        speed = sim.seam.max(float(np.sqrt(np.sum(lay.v**2, axis=1)).max(initial=0.0)))
+        m = {"front_theta_deg": front, "soil_max_speed": speed}
+        m["mass_rel_change"] = masses(sim, state)
+        return m, {"mass_rel_change": {"max": 1e-12}}
