@@ -140,6 +140,7 @@ class Simulation:
         self.c_lattice = water.lattice_normalisation(self.num.l_factor, self.dim)
         self._submerged = None
         self._dt_local = math.inf
+        self._pending = None  # first error noted on this rank, raised collectively
         self.operators = self._assemble()
 
     # ------------------------------------------------------------------ assembly
@@ -188,14 +189,17 @@ class Simulation:
         l = self.smoothing_length(self.layers[name].V, h)
         return SUPPORT * self.seam.max(float(l.max()) if len(l) else 0.0)
 
-    def sources(self, name: str, x, v, h, width: float | None = None) -> Work:
+    def sources(self, name: str, x, v, h, width: float | None = None, reach=None) -> Work:
         """Owned particles of layer ``name``, remote ghosts within ``width`` (default: the
-        layer's reach) of this rank's region, and wall ghosts of both, binned."""
+        layer's reach) of this rank's region, and wall ghosts of both, binned.
+
+        ``reach``: :meth:`reach` of these depths, if known.
+        """
         lay = self.layers[name]
         l = self.smoothing_length(lay.V, h)
         own = {"gid": lay.gid, "x": x, "v": v, "h": h, "V": lay.V, "l": l}
-        l_max = self.seam.max(float(l.max()) if len(l) else 0.0)
-        reach = SUPPORT * l_max
+        if reach is None:
+            reach = SUPPORT * self.seam.max(float(l.max()) if len(l) else 0.0)
         halo = self.seam.halo(x, reach if width is None else max(width, reach))
         allf = {k: halo.extend(a) for k, a in own.items()}  # owned, then remote ghosts
         n_local = lay.n + halo.n_remote
@@ -252,8 +256,12 @@ class Simulation:
         """
         # a layer's halo serves the other layer's targets too, and the dry-side points
         # of their edge terms one reach out: both reaches together
-        width = sum(self.reach(name, state[name][2]) for name in self.layers)
-        wk = {name: self.sources(name, *state[name], width=width) for name in self.layers}
+        reach = {name: self.reach(name, state[name][2]) for name in self.layers}
+        width = sum(reach.values())
+        wk = {
+            name: self.sources(name, *state[name], width=width, reach=reach[name])
+            for name in self.layers
+        }
         for name in self.layers:
             self._neighbours(name, wk[name])
         out = {}
@@ -297,6 +305,7 @@ class Simulation:
             dt_local = min(dt_local, self._cfl_local(ws, ws.h[:n] + hw[:n]))
         if self.coupled and self.drag > 0.0:
             self._add_drag(ww, ws, out)
+        self._raise_pending()
         self._dt_local = dt_local
         return out
 
@@ -330,6 +339,7 @@ class Simulation:
         x = wk.x[:n]
         self._check_term(name, x, accel, f"{name} momentum (surface gradient, viscosity)")
         self._check_term(name, x, dlnh, f"{name} continuity (d ln h/dt)")
+        self._raise_pending()
         drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h_eff, deficit, grad_eta, base)
         if name == "soil":
             k2 = np.asarray(cos2)[:, None]
@@ -367,7 +377,9 @@ class Simulation:
         return float(np.min(wk.l[:n] / (c + speed + 1e-300)))
 
     def _check_term(self, name: str, x, values, term: str) -> None:
-        error = None
+        """Note the first non-finite value of ``values``; :meth:`_raise_pending` raises it."""
+        if self._pending is not None:
+            return
         # fast path: NaN and inf propagate into the sum
         if not math.isfinite(float(np.sum(values))):
             ok = np.isfinite(values)
@@ -376,16 +388,19 @@ class Simulation:
             if not ok.all():
                 i = int(np.argmin(ok))
                 gid = int(self.layers[name].gid[i])
-                error = (
+                self._pending = (
                     f"non-finite {term} at t={self.t:.6g} s for {name} particle gid={gid} "
                     f"at x={np.asarray(x[i]).tolist()}",
                     {"gid": gid, "term": term, "layer": name},
                 )
-        self._raise_first(error)
 
-    def _raise_first(self, error) -> None:
-        """Raise on every rank the first error (message, diagnostics) any rank found."""
-        error = self.seam.first_error(error)
+    def _raise_pending(self) -> None:
+        """Raise on every rank the first error (message, diagnostics) noted on any rank.
+
+        Collective (one reduction), called before anything a bad value could break:
+        an error found on one rank stops all ranks together, with its message.
+        """
+        error, self._pending = self.seam.first_error(self._pending), None
         if error is not None:
             raise SimulationError(*error)
 
@@ -432,7 +447,14 @@ class Simulation:
             water.manning_implicit(v1, h1, self.manning, dt, self.g, self.num.depth_floor)
 
         for name, (x1, v1, h1) in s1.items():
-            self._check(name, x1, v1, h1, dt_cfl)
+            self._check(name, x1, v1, h1)
+        self._raise_pending()
+        if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
+            raise SimulationError(
+                f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
+                f" at t={self.t:.6g} s",
+                {"term": "dt"},
+            )
         for name, (x1, v1, h1) in s1.items():
             lay = self.layers[name]
             lay.x, lay.v, lay.h = x1, v1, h1
@@ -444,25 +466,17 @@ class Simulation:
             self.dt_min = min(self.dt_min, dt)
         return dt
 
-    def _check(self, name: str, x, v, h, dt_cfl) -> None:
-        """Stop at once on a non-finite state, a non-positive depth or a step collapse."""
+    def _check(self, name: str, x, v, h) -> None:
+        """Note a non-finite state or a non-positive depth (raised by :meth:`step`)."""
         self._check_term(name, x, x, f"{name} position update")
         self._check_term(name, x, v, f"{name} velocity update")
         self._check_term(name, x, h, f"{name} depth update")
-        error = None
-        if np.any(h <= 0.0):
+        if self._pending is None and np.any(h <= 0.0):
             i = int(np.argmax(h <= 0.0))
             gid = int(self.layers[name].gid[i])
-            error = (
+            self._pending = (
                 f"non-positive depth at t={self.t:.6g} s for {name} particle gid={gid}",
                 {"gid": gid, "term": "depth", "layer": name},
-            )
-        self._raise_first(error)
-        if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
-            raise SimulationError(
-                f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
-                f" at t={self.t:.6g} s",
-                {"term": "dt"},
             )
 
     # ------------------------------------------------------------------ diagnostics

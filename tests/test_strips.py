@@ -48,10 +48,14 @@ def test_centre_line_abscissa_is_the_arc_length_of_the_nearest_point():
     t = np.linspace(0.0, np.pi / 2, 7)
     line = np.column_stack([2.0 * np.cos(t), 2.0 * np.sin(t)])
     seg = np.hypot(*(line[1] - line[0]))
-    # points off the line along the normal at the vertices, inner and outer bank
-    for r in (1.5, 2.0, 2.5):
+    # on the line and off it on the outer bank, the vertices' abscissae
+    for r in (2.0, 2.5):
         s = centre_line_abscissa(np.column_stack([r * np.cos(t), r * np.sin(t)]), line)
         np.testing.assert_allclose(s, seg * np.arange(7), rtol=0, atol=1e-12)
+    # on the inner bank, the nearest point lies on a segment: s grows along the bend
+    tt = np.linspace(0.0, np.pi / 2, 50)
+    s = centre_line_abscissa(np.column_stack([1.5 * np.cos(tt), 1.5 * np.sin(tt)]), line)
+    assert np.all(np.diff(s) > 0) and 0.0 <= s[0] < seg and 5 * seg < s[-1] <= 6 * seg
     # beyond the ends: clamped to the end points
     s = centre_line_abscissa(np.array([[2.0, -1.0], [-1.0, 2.0]]), line)
     np.testing.assert_allclose(s, [0.0, 6 * seg], atol=1e-12)
