@@ -58,6 +58,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
@@ -128,6 +130,84 @@ def child(dx: float, steps: int) -> dict | None:
     }
 
 
+# ------------------------------------------------------------------ model past this machine
+MODEL = {
+    "L": 20e3,  # channel length, m
+    "B": 500.0,  # channel width, m
+    "dx": 1.0,  # particle spacing, m (N = L B / dx^2 = 1e7 water particles)
+    "rate": 2.5e5,  # particle-steps/s per core (measured here, one thread, 2D)
+    "ghost_cost": 0.15,  # a ghost's work (binning, wall images, copies) / an owned particle's
+    "alpha": 2e-6,  # point-to-point and per-stage collective latency, s (InfiniBand)
+    "beta": 10e9,  # bandwidth, bytes/s
+    "bytes": 208,  # per ghost per step: 2 evaluations x (8 fields + 4 moments + 1 depth) x 8 B
+    "msgs": 16,  # messages per neighbour and step (counts, 6 fields, 1 derived, x 2)
+    "colls": 14,  # collectives per step (reach, regions, errors, dt, migration)
+}
+
+
+def model_rows(ranks=(16, 64, 256, 1024), p: dict = MODEL) -> list[dict]:
+    """Halo volume and step time of strips (and of 2D blocks) for ``ranks`` ranks.
+
+    Halo width w = 1.01 x sum of the layers' reaches (reach = 2 l = 2.6 dx); a
+    strip of length L/P gets 2 w B / dx^2 ghosts per evaluation whatever P (the
+    cut is as wide as the channel), a block (px x py, the best power-of-2 py)
+    gets 2 w (B/py + L/px) / dx^2.  Step time = (owned + ghost_cost x ghosts) / rate
+    + 2 x msgs x alpha + bytes x ghosts / beta + colls x alpha x log2 P.
+    """
+    rows = []
+    n_tot = p["L"] * p["B"] / p["dx"] ** 2
+    for layers in (1, 2):
+        w = 1.01 * layers * 2.6 * p["dx"]
+        for P in ranks:
+            own = n_tot / P
+            strip_g = 2 * w * p["B"] / p["dx"] ** 2
+
+            def block(py, P=P, w=w):  # cross-channel cuts B/py long, along-channel L/px
+                px = P // py
+                return 2 * w * (p["B"] / py + (p["L"] / px if py > 1 else 0.0)) / p["dx"] ** 2
+
+            py = min((2**k for k in range(int(np.log2(P)) + 1)), key=block)
+            px, block_g = P // py, block(py)
+            for kind, g, peers in (("strips", strip_g, 2), ("blocks", block_g, 8 if py > 1 else 2)):
+                t_comp = (own + p["ghost_cost"] * g) / p["rate"]
+                t_comm = (
+                    peers * p["msgs"] * p["alpha"]
+                    + p["bytes"] * g / p["beta"]
+                    + p["colls"] * p["alpha"] * np.log2(P)
+                )
+                rows.append(
+                    {
+                        "layers": layers,
+                        "ranks": P,
+                        "kind": kind if kind == "strips" else f"blocks {px}x{py}",
+                        "owned": own,
+                        "ghosts": g,
+                        "halo_ratio": g / own,
+                        "comm_s": t_comm,
+                        "step_s": t_comp + t_comm,
+                        "efficiency": n_tot / p["rate"] / (P * (t_comp + t_comm)),
+                    }
+                )
+    return rows
+
+
+def print_model() -> None:
+    print(
+        f"model: L = {MODEL['L']:.0f} m, B = {MODEL['B']:.0f} m, dx = {MODEL['dx']} m, "
+        f"{MODEL['L'] * MODEL['B'] / MODEL['dx'] ** 2:.2g} particles per layer"
+    )
+    print(
+        f"{'layers':>6} {'ranks':>5} {'partition':>15} {'owned':>8} {'ghosts':>7} "
+        f"{'ghost/own':>9} {'comm ms':>8} {'step ms':>8} {'effic.':>7}"
+    )
+    for r in model_rows():
+        print(
+            f"{r['layers']:>6} {r['ranks']:>5} {r['kind']:>15} {r['owned']:>8.0f} "
+            f"{r['ghosts']:>7.0f} {100 * r['halo_ratio']:>8.1f}% {1e3 * r['comm_s']:>8.3f} "
+            f"{1e3 * r['step_s']:>8.1f} {100 * r['efficiency']:>6.1f}%"
+        )
+
+
 def run_config(dx: float, steps: int, ranks: int, threads: int) -> dict:
     """Run :func:`child` in fresh processes: ``ranks`` MPI ranks x ``threads`` threads."""
     env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
@@ -147,7 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--out", type=Path, default=HERE / "results")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--model", action="store_true", help="print the 16-1024 rank model only")
     args = p.parse_args(argv)
+    if args.model:
+        print_model()
+        return 0
     if args.child:
         row = child(args.dx, args.steps)
         if row is not None:
