@@ -541,6 +541,11 @@ class Simulation:
         arrays = dict(lay.arrays(), eta=self.surface(name))
         return self.seam.gather_sorted(lay.gid, arrays)
 
+    def all_sorted(self, name: str, key: str) -> np.ndarray:
+        """Field ``key`` of every particle of layer ``name``, in gid order, on every rank."""
+        lay = self.layers[name]
+        return self.seam.allgather_sorted(lay.gid, getattr(lay, key))
+
     def globalise(self) -> None:
         """Every rank gets all particles, sorted by gid, and runs serially from then on
         (end-of-run metrics and plots see exactly the serial run's arrays)."""

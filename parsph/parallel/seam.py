@@ -76,6 +76,10 @@ class Seam:
         order = np.argsort(gid, kind="stable")
         return {k: np.asarray(a)[order] for k, a in arrays.items()}
 
+    def allgather_sorted(self, gid: np.ndarray, array: np.ndarray) -> np.ndarray:
+        """``array`` of all ranks' particles in gid order, on every rank (collective)."""
+        return np.asarray(array)[np.argsort(gid, kind="stable")]
+
     def first_error(self, error):
         """The first (lowest-rank) non-None ``error`` of all ranks, on every rank.
 

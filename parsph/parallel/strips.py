@@ -396,6 +396,10 @@ class StripSeam(MpiSeam):
         order = np.argsort(g, kind="stable")
         return {k: a[order] for k, a in got.items()}
 
+    def allgather_sorted(self, gid: np.ndarray, array: np.ndarray) -> np.ndarray:
+        g = self._allgatherv(np.asarray(gid, np.int64))
+        return self._allgatherv(np.asarray(array))[np.argsort(g, kind="stable")]
+
     def first_error(self, error):
         flags = np.empty(self.size, np.int64)
         self.comm.Allgather(np.array([0 if error is None else 1], np.int64), flags)

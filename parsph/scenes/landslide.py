@@ -84,7 +84,7 @@ class SlidingLayer(BuiltinScene):
     def start(self, sim):
         state = super().start(sim)
         state["max_speed"] = 0.0
-        state["x0"] = sim.soil.x[:, 0].copy()
+        state["x0"] = sim.all_sorted("soil", "x")[:, 0]  # gid order, as the end state
         return state
 
     def on_step(self, sim, state):
@@ -92,16 +92,16 @@ class SlidingLayer(BuiltinScene):
         state["max_speed"] = max(state["max_speed"], sim.seam.max(speed))
 
     def metrics(self, sim, state):
-        lay = sim.soil
+        lay = sim.soil.sort_by_gid()  # the order of state["x0"]
         m = {"mass_rel_change": masses(sim, state), "max_speed": state["max_speed"]}
         ref = {"mass_rel_change": {"max": 1e-12}}
         th = math.radians(sim.scene.params["theta"])
         c = math.cos(th)
-        m["max_displacement_m"] = float(np.abs(lay.x[:, 0] - state["x0"]).max()) / c
+        m["max_displacement_m"] = float(np.abs(lay["x"][:, 0] - state["x0"]).max()) / c
         if sim.scene.params["delta"] < sim.scene.params["theta"]:
             s0 = state["x0"] / c
             mid = (s0 > 5.0 + 20.0 / 3.0) & (s0 < 25.0 - 20.0 / 3.0)
-            a_num = float(np.mean(lay.v[mid, 0] / c)) / sim.t
+            a_num = float(np.mean(lay["v"][mid, 0] / c)) / sim.t
             a_ex = self.exact_acceleration(sim)
             m["acceleration_mps2"] = a_num
             m["acceleration_exact_mps2"] = a_ex
