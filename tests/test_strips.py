@@ -249,7 +249,8 @@ def _mpiexec():
     [
         ("bouchut-lake", {3: ["cuts=2.3,2.8"], 4: ["cuts=2.6,2.61,2.62"]}),  # narrow strips
         ("thacker", {3: ["cuts=1.5,2.5"], 4: ["imbalance=0.01"]}),  # re-cuts
-        ("river-bend", {3: ["imbalance=0.03"], 4: ["imbalance=0.03"]}),  # curved, re-cuts
+        # curved strips, re-cuts; a shorter run (the cell halo is the costliest)
+        ("river-bend", {k: ["imbalance=0.01", "scene.t_end=0.15"] for k in (3, 4)}),
     ],
 )
 def test_bitwise_on_3_and_4_ranks(tmp_path, name, opts, ranks):
@@ -267,8 +268,9 @@ def test_bitwise_on_3_and_4_ranks(tmp_path, name, opts, ranks):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     got = dict(np.load(path))
-    ref = final_state(name, CASES[name])
+    sets = dict(CASES[name]) | dict(o.split("=", 1) for o in extra if o.startswith("scene."))
+    ref = final_state(name, sets)
     assert differences(ref, got) == []
     assert got["migrated"] > 0
-    if "imbalance=0.01" in extra or "imbalance=0.03" in extra:
+    if "imbalance=0.01" in extra:
         assert got["recuts"] > 0
