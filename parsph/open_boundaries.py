@@ -370,8 +370,8 @@ class OpenBoundaries:
             InflowLine(s, dim, extent, k, spacing, l_factor) for k, s in enumerate(inflows)
         ]
         self.active = np.zeros(0, bool)  # owned particles given a ghost by the last with_ghosts
-        self._out_parts: list[float] = []
-        self._in_parts: list[float] = []
+        self._out_parts: list[np.ndarray] = []  # volumes of the particles removed
+        self._in_parts: list[np.ndarray] = []  # volumes of the particles created
 
     def __bool__(self) -> bool:
         return bool(self.lines or self.inflows)
@@ -379,12 +379,20 @@ class OpenBoundaries:
     @property
     def volume_out(self) -> float:
         """Volume (local to this rank) removed through open lines so far."""
-        return math.fsum(self._out_parts)
+        return math.fsum(self.removed())
 
     @property
     def volume_in(self) -> float:
         """Volume (local to this rank) created by inflows so far."""
-        return math.fsum(self._in_parts)
+        return math.fsum(self.created())
+
+    def removed(self) -> np.ndarray:
+        """Volumes of the particles this rank removed through open lines so far."""
+        return np.concatenate(self._out_parts) if self._out_parts else np.zeros(0)
+
+    def created(self) -> np.ndarray:
+        """Volumes of the particles this rank's inflows created so far."""
+        return np.concatenate(self._in_parts) if self._in_parts else np.zeros(0)
 
     # -------------------------------------------------------------- star state
     def star(self, fields, pts: np.ndarray, reach: float, inward=None):
@@ -563,7 +571,7 @@ class OpenBoundaries:
             _, d, along = inf.geom.nearest(x, 0.0)
             gone |= (d < 0.0) & along
         if gone.any():
-            self._out_parts.append(math.fsum(layer.V[gone]))
+            self._out_parts.append(layer.V[gone].copy())
             layer.take(np.nonzero(~gone)[0])
         for inf in self.inflows:
             if inf.h_in <= 0.0 or inf.state_t != t:
@@ -590,7 +598,7 @@ class OpenBoundaries:
                 "V": V[mine],
             }
             if mine.any():
-                self._in_parts.append(math.fsum(new["V"]))
+                self._in_parts.append(new["V"].copy())
                 for key, a in layer.arrays().items():
                     setattr(layer, key, np.ascontiguousarray(np.concatenate([a, new[key]])))
             inf.rows_made = last + 1

@@ -32,6 +32,7 @@ from parsph.kernels import SUPPORT, w_array
 from parsph.neighbours import NeighbourSearch, build_cells, neighbour_list
 from parsph.open_boundaries import OpenBoundaries
 from parsph.parallel import Seam, SerialSeam
+from parsph.parallel.seam import NO_HALO, Halo
 from parsph.physics import coupling, soil, water
 from parsph.scene import Scene
 from parsph.seeding import seed_layer
@@ -52,7 +53,11 @@ class SimulationError(RuntimeError):
 class Work:
     """Owned particles of one layer and their ghosts, concatenated, for one evaluation.
 
-    ``src`` maps every entry to the owned particle it copies (itself for owned ones).
+    Entries: the ``n_owned`` owned particles, then the remote ghosts (other
+    ranks' particles within the halo, ``halo.n_remote`` of them), then the wall
+    ghosts.  ``src`` maps every entry to the local particle (owned or remote)
+    it copies (itself for those).  :meth:`spread` extends a per-owned-particle
+    quantity to every entry.
     """
 
     gid: np.ndarray
@@ -70,7 +75,22 @@ class Work:
     eta: np.ndarray | None = None
     fixed: np.ndarray | None = None  # entries whose surface an open boundary prescribes
     eta_fixed: np.ndarray | None = None  # that surface (where ``fixed``)
-    mirror: np.ndarray | None = None  # False for inflow-buffer entries (no owned source)
+    mirror: np.ndarray | None = None  # False for inflow-buffer entries (no source particle)
+    halo: Halo = NO_HALO
+
+    def spread(self, owned: np.ndarray) -> np.ndarray:
+        """Per-entry values of a quantity computed by the owners for their particles
+        (collective: remote ghosts get their owner's value); zero for inflow-buffer
+        entries, which copy no particle."""
+        return self.copy_local(self.halo.extend(owned))
+
+    def copy_local(self, local: np.ndarray) -> np.ndarray:
+        """Per-entry values of a quantity known at the local (owned and remote) particles."""
+        if self.mirror is None:
+            return local[self.src]
+        out = np.zeros((len(self.src),) + local.shape[1:], local.dtype)
+        out[self.mirror] = local[self.src[self.mirror]]
+        return out
 
 
 class _SoilTop:
@@ -114,6 +134,11 @@ class Simulation:
                 "water", scene.water, bed, self.extent, self.dim, base_dir=base_dir
             )
             self.layers = {"water": water_layer, **self.layers}
+        # every rank seeded every particle (same gids everywhere); keep this rank's share
+        gauges = np.array([g.position for g in scene.gauges], float).reshape(-1, self.dim)
+        self.seam.distribute(
+            self.layers, self.extent, gauges, scene.params.get("centre_line") or None
+        )
         self.water = self.layers.get("water")
         self.soil = self.layers.get("soil")
         self.coupled = self.water is not None and self.soil is not None
@@ -133,6 +158,7 @@ class Simulation:
         self.c_lattice = water.lattice_normalisation(self.num.l_factor, self.dim)
         self._submerged = None
         self._dt_local = math.inf
+        self._pending = None  # first error noted on this rank, raised collectively
         self.operators = self._assemble()
 
     # ------------------------------------------------------------------ assembly
@@ -141,6 +167,11 @@ class Simulation:
         the soil's let particles out (removal only, its edge stays a free front)."""
         if not (scene.open or scene.inflow):
             return {}
+        if scene.inflow and self.seam.size > 1:
+            raise ValueError(
+                "inflow lines run on one MPI rank only in this release (the inflow state is "
+                "not yet shared between strips); run without mpiexec"
+            )
         out = {}
         args = (self.dim, self.extent, self.elevation_clamped, self.g)
         if self.water is not None:
@@ -197,38 +228,49 @@ class Simulation:
         gz = np.asarray(self.terrain.gradient(self._clamp(x))).reshape(len(x), self.dim)
         return 1.0 / (1.0 + np.sum(gz**2, axis=1))
 
-    def sources(self, name: str, x, v, h, open_ghosts: bool = False, under=None) -> Work:
-        """Owned particles of layer ``name`` followed by their ghosts, binned.
+    def reach(self, name: str, h) -> float:
+        """Largest pair reach :math:`2 \\max l` of layer ``name`` at depths ``h``, global."""
+        l = self.smoothing_length(self.layers[name].V, h)
+        return SUPPORT * self.seam.max(float(l.max()) if len(l) else 0.0)
 
-        Ghosts: with ``open_ghosts``, the water's images across open lines and its
-        inflow buffers (:mod:`parsph.open_boundaries`, their surface prescribed in
+    def sources(
+        self, name: str, x, v, h, width: float | None = None, reach=None,
+        open_ghosts: bool = False, under: Work | None = None,
+    ) -> Work:  # fmt: skip
+        """Owned particles of layer ``name``, remote ghosts within ``width`` (default: the
+        layer's reach) of this rank's region, and the boundary ghosts of both, binned.
+
+        ``reach``: :meth:`reach` of these depths, if known.  With ``open_ghosts``, the
+        water's images across open lines and its inflow buffers
+        (:mod:`parsph.open_boundaries`; their surface is prescribed in
         ``fixed``/``eta_fixed``; ``under`` is the soil's :class:`Work`, part of the
-        water's bed), then wall images of everything.
+        water's bed).  Wall images of everything come last.
         """
         lay = self.layers[name]
         l = self.smoothing_length(lay.V, h)
         own = {"gid": lay.gid, "x": x, "v": v, "h": h, "V": lay.V, "l": l}
-        own["src"] = np.arange(lay.n, dtype=np.int64)
-        l_max = self.seam.max(float(l.max()) if len(l) else 0.0)
-        reach = SUPPORT * l_max
+        if reach is None:
+            reach = SUPPORT * self.seam.max(float(l.max()) if len(l) else 0.0)
+        halo = self.seam.halo(x, reach if width is None else max(width, reach))
+        allf = {k: halo.extend(a) for k, a in own.items()}  # owned, then remote ghosts
+        n_local = lay.n + halo.n_remote
+        allf["src"] = np.arange(n_local, dtype=np.int64)
         open_ = self.open.get(name) if (open_ghosts and name == "water") else None
         if open_ is not None:
             bed = self.elevation(x)
             if under is not None:
                 bed = bed + self.soil_depth_at(x, under)
-            own["eta"] = bed + h
-            own["fixed"] = np.zeros(lay.n, bool)
-            own["mirror"] = np.ones(lay.n, bool)  # buffers get False: they copy no particle
-            n_own = lay.n
-            own, reach = open_.with_ghosts(own, reach, self.t)
-            own["fixed"][n_own:] = True
-            own["eta_fixed"] = own.pop("eta")
-        allf = own
+            allf["eta"] = halo.extend(bed + h)
+            allf["fixed"] = np.zeros(n_local, bool)
+            allf["mirror"] = np.ones(n_local, bool)  # buffers get False: they copy no particle
+            allf, reach = open_.with_ghosts(allf, reach, self.t)
+            allf["fixed"][n_local:] = True
+            allf["eta_fixed"] = allf.pop("eta")
         if len(self.walls):
-            ghosts = self.walls.ghosts(own, reach)
-            allf = {k: np.concatenate([own[k], ghosts[k]]) for k in own}
+            ghosts = self.walls.ghosts(allf, reach)
+            allf = {k: np.concatenate([allf[k], ghosts[k]]) for k in allf}
         cells = build_cells(allf["x"], allf["gid"], self.origin, max(reach, 1e-300))
-        return Work(n_owned=lay.n, reach=reach, cells=cells, **allf)
+        return Work(n_owned=lay.n, reach=reach, cells=cells, halo=halo, **allf)
 
     def _open_eta(self, wk: Work) -> None:
         """Surface of the open-boundary ghosts: the boundary state they carry."""
@@ -247,19 +289,9 @@ class Simulation:
         return wk
 
     def own_elevation(self, wk: Work) -> np.ndarray:
-        """Terrain elevation of each entry's owned source (ghosts copy their source)."""
-        n = wk.n_owned
-        return self.spread(wk, self.elevation(wk.x[:n]))
-
-    @staticmethod
-    def spread(wk: Work, values: np.ndarray) -> np.ndarray:
-        """Values of the owned particles copied to every entry of ``wk`` (ghosts from their
-        source); zero for inflow-buffer entries, which copy no particle."""
-        if wk.mirror is None:
-            return values[wk.src]
-        out = np.zeros((len(wk.src),) + values.shape[1:], values.dtype)
-        out[wk.mirror] = values[wk.src[wk.mirror]]
-        return out
+        """Terrain elevation of each entry's source particle (ghosts copy their source)."""
+        n = wk.n_owned + wk.halo.n_remote
+        return wk.copy_local(self.elevation(wk.x[:n]))
 
     def _cross(self, points: np.ndarray, other: Work, reach: float):
         """Neighbours of ``points`` among the sources ``other`` (any pair within reach)."""
@@ -289,11 +321,17 @@ class Simulation:
         Also leaves the local CFL limit of this state in ``self._dt_local`` and,
         for the soil, which particles are under water in ``self._submerged``.
         """
+        # a layer's halo serves the other layer's targets too, and the dry-side points
+        # of their edge terms one reach out: both reaches together
+        reach = {name: self.reach(name, state[name][2]) for name in self.layers}
+        width = sum(reach.values())
         wk = {}
         if self.soil is not None:  # the soil first: it is part of the water's bed
-            wk["soil"] = self.sources("soil", *state["soil"])
+            wk["soil"] = self.sources("soil", *state["soil"], width, reach["soil"])
         if self.water is not None:
-            wk["water"] = self.sources("water", *state["water"], True, wk.get("soil"))
+            wk["water"] = self.sources(
+                "water", *state["water"], width, reach["water"], True, wk.get("soil")
+            )
         for name in self.layers:
             self._neighbours(name, wk[name])
         out = {}
@@ -301,7 +339,7 @@ class Simulation:
         ww, ws = wk.get("water"), wk.get("soil")
         if ww is not None:
             n = ww.n_owned
-            bed_extra = self.spread(ww, self.soil_depth_at(ww.x[:n], ws)) if ws is not None else 0.0
+            bed_extra = ww.spread(self.soil_depth_at(ww.x[:n], ws)) if ws is not None else 0.0
             ww.eta = self.own_elevation(ww) + ww.h + bed_extra
             self._open_eta(ww)
             h_other = bed_extra[:n] if ws is not None else 0.0
@@ -320,7 +358,7 @@ class Simulation:
             z = self.own_elevation(ws)
             if ww is not None:
                 eta_w, wet = self.water_surface_at(ws.x[:n], ww)
-                hw = np.where(wet, np.maximum(eta_w - z[:n] - ws.h[:n], 0.0), 0.0)[ws.src]
+                hw = ws.spread(np.where(wet, np.maximum(eta_w - z[:n] - ws.h[:n], 0.0), 0.0))
             else:
                 hw = np.zeros(len(ws.x))
             ws.eta = z + ws.h + self.r * hw
@@ -340,6 +378,7 @@ class Simulation:
             dt_local = min(dt_local, self._cfl_local(ws, ws.h[:n] + hw[:n]))
         if self.coupled and self.drag > 0.0:
             self._add_drag(ww, ws, out)
+        self._raise_pending()
         self._dt_local = dt_local
         return out
 
@@ -373,6 +412,7 @@ class Simulation:
         x = wk.x[:n]
         self._check_term(name, x, accel, f"{name} momentum (surface gradient, viscosity)")
         self._check_term(name, x, dlnh, f"{name} continuity (d ln h/dt)")
+        self._raise_pending()
         drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h_eff, deficit, grad_eta, base)
         if wk.fixed is not None:  # open-line ghosts complete the kernel: no free edge there
             drop[self.open[name].active[:n]] = 0.0
@@ -386,7 +426,7 @@ class Simulation:
         else:
             # conservative bulk (wet, flat bed, full kernel): summation depth, pair pressure
             water.full_kernel(wk.x, wk.l, deficit, moments, wk.start, wk.nbr, n, self.num.l_factor)
-            mom = self.spread(wk, moments)  # inflow buffers: flag 0, no bulk neighbours
+            mom = wk.spread(moments)  # inflow buffers: flag 0, no bulk neighbours
             bulk = water.bulk_rates(
                 wk.x, wk.v, wk.V, wk.h, wk.l, mom, fk, grad_eta, accel, dlnh,
                 wk.start, wk.nbr, n, self.g, self.c_lattice, self.num.depth_floor,
@@ -415,19 +455,32 @@ class Simulation:
         return float(np.min(wk.l[:n] / (c + speed + 1e-300)))
 
     def _check_term(self, name: str, x, values, term: str) -> None:
-        if math.isfinite(float(np.sum(values))):  # fast path: NaN and inf propagate into the sum
+        """Note the first non-finite value of ``values``; :meth:`_raise_pending` raises it."""
+        if self._pending is not None:
             return
-        ok = np.isfinite(values)
-        if ok.ndim > 1:
-            ok = ok.all(axis=1)
-        if not ok.all():
-            i = int(np.argmin(ok))
-            gid = int(self.layers[name].gid[i])
-            raise SimulationError(
-                f"non-finite {term} at t={self.t:.6g} s for {name} particle gid={gid} "
-                f"at x={np.asarray(x[i]).tolist()}",
-                {"gid": gid, "term": term, "layer": name},
-            )
+        # fast path: NaN and inf propagate into the sum
+        if not math.isfinite(float(np.sum(values))):
+            ok = np.isfinite(values)
+            if ok.ndim > 1:
+                ok = ok.all(axis=1)
+            if not ok.all():
+                i = int(np.argmin(ok))
+                gid = int(self.layers[name].gid[i])
+                self._pending = (
+                    f"non-finite {term} at t={self.t:.6g} s for {name} particle gid={gid} "
+                    f"at x={np.asarray(x[i]).tolist()}",
+                    {"gid": gid, "term": term, "layer": name},
+                )
+
+    def _raise_pending(self) -> None:
+        """Raise on every rank the first error (message, diagnostics) noted on any rank.
+
+        Collective (one reduction), called before anything a bad value could break:
+        an error found on one rank stops all ranks together, with its message.
+        """
+        error, self._pending = self.seam.first_error(self._pending), None
+        if error is not None:
+            raise SimulationError(*error)
 
     # ------------------------------------------------------------------ step
     def _friction(self, state: dict, dt: float) -> None:
@@ -472,12 +525,20 @@ class Simulation:
             water.manning_implicit(v1, h1, self.manning, dt, self.g, self.num.depth_floor)
 
         for name, (x1, v1, h1) in s1.items():
-            self._check(name, x1, v1, h1, dt_cfl)
+            self._check(name, x1, v1, h1)
+        self._raise_pending()
+        if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
+            raise SimulationError(
+                f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
+                f" at t={self.t:.6g} s",
+                {"term": "dt"},
+            )
         for name, (x1, v1, h1) in s1.items():
             lay = self.layers[name]
             lay.x, lay.v, lay.h = x1, v1, h1
         for name, open_ in self.open.items():  # removal through open lines, inflow rows
-            open_.after_step(self.layers[name], self.t, dt)
+            open_.after_step(self.layers[name], self.t, dt, self.seam.owns)
+        self.seam.migrate(self.layers)  # particles that crossed a cut change owner
         self.t += dt
         self.steps += 1
         self.dt = dt
@@ -485,29 +546,24 @@ class Simulation:
             self.dt_min = min(self.dt_min, dt)
         return dt
 
-    def _check(self, name: str, x, v, h, dt_cfl) -> None:
-        """Stop at once on a non-finite state, a non-positive depth or a step collapse."""
+    def _check(self, name: str, x, v, h) -> None:
+        """Note a non-finite state or a non-positive depth (raised by :meth:`step`)."""
         self._check_term(name, x, x, f"{name} position update")
         self._check_term(name, x, v, f"{name} velocity update")
         self._check_term(name, x, h, f"{name} depth update")
-        if np.any(h <= 0.0):
+        if self._pending is None and np.any(h <= 0.0):
             i = int(np.argmax(h <= 0.0))
             gid = int(self.layers[name].gid[i])
-            raise SimulationError(
+            self._pending = (
                 f"non-positive depth at t={self.t:.6g} s for {name} particle gid={gid}",
                 {"gid": gid, "term": "depth", "layer": name},
-            )
-        if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:
-            raise SimulationError(
-                f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
-                f" at t={self.t:.6g} s",
-                {"term": "dt"},
             )
 
     # ------------------------------------------------------------------ diagnostics
     def volume(self, name: str = "water") -> float:
         """Total volume of layer ``name``, global."""
-        return self.seam.sum(float(self.layers[name].V.sum()))
+        lay = self.layers[name]
+        return self.seam.ordered_total(lay.gid, lay.V)
 
     def open_volumes(self, name: str = "water") -> tuple[float, float]:
         """Volume of layer ``name`` that left through open lines and that inflows
@@ -516,7 +572,12 @@ class Simulation:
         ob = self.open.get(name)
         if ob is None:
             return 0.0, 0.0
-        return self.seam.sum(ob.volume_out), self.seam.sum(ob.volume_in)
+
+        def total(local: np.ndarray) -> float:  # exactly rounded: the same on any rank count
+            every = self.seam.gather(local)
+            return float(self.seam.bcast(math.fsum(every) if every is not None else 0.0))
+
+        return total(ob.removed()), total(ob.created())
 
     def particle_count(self) -> int:
         """Particles of all layers on all ranks."""
@@ -534,16 +595,18 @@ class Simulation:
         pts = np.asarray(points, float).reshape(-1, self.dim)
         nq = 2 + self.dim
         out = np.full((len(pts), nq), np.nan)
-        if lay.n == 0 or len(pts) == 0:
+        if len(pts) == 0:
             return out
+        # collective: every rank evaluates the gauges in its own region
         wk = self.sources(name, lay.x, lay.v, lay.h)
-        eta = self.surface(name)
-        eta = eta[wk.src]
-        lt = np.full(len(pts), float(wk.l.max()))
+        eta = wk.spread(self.surface(name))
+        mine = self.seam.owns(pts)
+        l_max = self.seam.max(float(wk.l.max(initial=0.0)))
+        lt = np.full(len(pts), l_max)
         start, nbr = neighbour_list(pts, lt, wk.x, wk.l, wk.cells, exclude_self=False)
         vals = np.column_stack([eta, wk.h, wk.v])
         area = wk.V / wk.h
-        for g in range(len(pts)):
+        for g in np.flatnonzero(mine):
             js = nbr[start[g] : start[g + 1]]
             if len(js) == 0:
                 continue
@@ -551,7 +614,7 @@ class Simulation:
             wts = w_array(r, wk.l[js], self.dim) * area[js]
             if wts.sum() > 0:
                 out[g] = wts @ vals[js] / wts.sum()
-        return out
+        return self.seam.pick(out, mine)
 
     def surface(self, name: str = "water") -> np.ndarray:
         """Top of layer ``name`` at its particles: Z (+ h_s) + h for water, Z + h_s for soil."""
@@ -561,3 +624,25 @@ class Simulation:
             ws = self.sources("soil", self.soil.x, self.soil.v, self.soil.h)
             top = top + self.soil_depth_at(lay.x, ws)
         return top
+
+    # ------------------------------------------------------------------ output
+    def gathered(self, name: str) -> dict | None:
+        """Layer ``name`` of all ranks on rank 0, sorted by gid, with its surface ``eta``.
+
+        Collective; None on the other ranks.
+        """
+        lay = self.layers[name]
+        arrays = dict(lay.arrays(), eta=self.surface(name))
+        return self.seam.gather_sorted(lay.gid, arrays)
+
+    def all_sorted(self, name: str, key: str) -> np.ndarray:
+        """Field ``key`` of every particle of layer ``name``, in gid order, on every rank."""
+        lay = self.layers[name]
+        return self.seam.allgather_sorted(lay.gid, getattr(lay, key))
+
+    def globalise(self) -> None:
+        """Every rank gets all particles, sorted by gid, and runs serially from then on
+        (end-of-run metrics and plots see exactly the serial run's arrays)."""
+        self.seam = self.seam.globalise(self.layers)
+        self.water = self.layers.get("water")
+        self.soil = self.layers.get("soil")

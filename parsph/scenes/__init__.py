@@ -116,7 +116,15 @@ def l1_rel(area: np.ndarray, value: np.ndarray, exact: np.ndarray, norm: np.ndar
 
 def registry() -> dict[str, BuiltinScene]:
     """All built-in scenes by name, in ``parsph list`` order."""
-    from parsph.scenes import bouchut, dam_break, lake_at_rest, landslide, reflection, thacker
+    from parsph.scenes import (
+        bouchut,
+        dam_break,
+        lake_at_rest,
+        landslide,
+        reflection,
+        river_bend,
+        thacker,
+    )
 
     scenes = [
         lake_at_rest.LakeAtRest(),
@@ -129,5 +137,6 @@ def registry() -> dict[str, BuiltinScene]:
         reflection.Reflection1D(),
         reflection.Reflection2D(),
         reflection.InflowChannel(),
+        river_bend.RiverBend(),
     ]
     return {s.name: s for s in scenes}

@@ -66,9 +66,8 @@ G = 9.81
 
 def volume_budget(sim) -> dict:
     """Volume in the domain, out and in, and the relative budget error (global)."""
-    v_dom = sim.seam.sum(math.fsum(sim.water.V))
-    v_out = sim.seam.sum(sim.open["water"].volume_out)
-    v_in = sim.seam.sum(sim.open["water"].volume_in)
+    v_dom = sim.volume("water")
+    v_out, v_in = sim.open_volumes("water")
     v0 = sim.volume0["water"]
     err = abs((v_dom + v_out) - (v_in + v0)) / max(v0 + v_in, 1e-300)
     return {"volume_domain": v_dom, "volume_out": v_out, "volume_in": v_in, "error_rel": err}
