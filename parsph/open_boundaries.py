@@ -386,6 +386,30 @@ class OpenBoundaries:
         """Volume (local to this rank) created by inflows so far."""
         return math.fsum(self.created())
 
+    def checkpoint_state(self, seam) -> dict:
+        """What later steps depend on: removed and created volumes (all ranks', on
+        every rank; exactly-rounded sums do not depend on how they are split) and
+        the inflow buffers' progress (the same on every rank)."""
+        out = {}
+        for key, local in (("removed", self.removed()), ("created", self.created())):
+            every = seam.gather(local)
+            out[key] = seam.bcast(every if every is not None else None)
+        out["inflows"] = [
+            {k: getattr(inf, k) for k in ("advance", "rows_made", "state_t", "h_in", "u_in")}
+            for inf in self.inflows
+        ]
+        return out
+
+    def restore_state(self, state: dict, seam) -> None:
+        """Continue from :meth:`checkpoint_state` (rank 0 keeps the volumes)."""
+        keep = seam.rank == 0
+        self._out_parts = [np.asarray(state["removed"], float)] if keep else []
+        self._in_parts = [np.asarray(state["created"], float)] if keep else []
+        for inf, st in zip(self.inflows, state["inflows"], strict=True):
+            inf.advance, inf.state_t = float(st["advance"]), float(st["state_t"])
+            inf.rows_made = int(st["rows_made"])
+            inf.h_in, inf.u_in = float(st["h_in"]), float(st["u_in"])
+
     def removed(self) -> np.ndarray:
         """Volumes of the particles this rank removed through open lines so far."""
         return np.concatenate(self._out_parts) if self._out_parts else np.zeros(0)
