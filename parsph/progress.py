@@ -45,6 +45,13 @@ class Progress:
             )
         self.stream.flush()
 
+    def note(self, text: str) -> None:
+        """A line of its own (e.g. a checkpoint written), between progress updates."""
+        if not self.enabled:
+            return
+        self.stream.write(("\n" if self.tty else "") + f"parsph: {text}\n")
+        self.stream.flush()
+
     def close(self):
         if self.tty:
             self.stream.write("\n")

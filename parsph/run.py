@@ -8,10 +8,12 @@ Output folder layout (``--out DIR``, default ``runs/<scene>``)::
     gauges.csv            gauge time series (eta, h, velocity)
     profile.png / map.png plots of the final state
     failure.h5            diagnostic snapshot when a run fails
+    checkpoints/ckpt_NNNNNNNN.h5  restart files (``parsph restart``, ``--resume``)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +26,7 @@ from parsph.progress import Progress
 from parsph.scene import Scene, SceneError
 from parsph.scenes import BuiltinScene, mass_rel_change, registry
 from parsph.simulation import Simulation, SimulationError
+from parsph.stopping import StopRequest, WallClock
 
 
 @dataclass
@@ -34,6 +37,32 @@ class Resolved:
     builtin: BuiltinScene
     base_dir: Path | None = None
     overrides: dict = field(default_factory=dict)
+
+
+@dataclass
+class CheckpointPolicy:
+    """When a run writes checkpoints (``parsph run/restart --checkpoint-*``).
+
+    Attributes
+    ----------
+    every_steps : int
+        After every N steps (0: off).
+    every_time : float
+        Every T seconds of simulated time (0: off); at the end of the first step
+        reaching it, steps are never shortened for a checkpoint.
+    every_wall : float
+        Every T seconds of wall time (0: off).
+    keep : int
+        Checkpoints kept in ``<out>/checkpoints`` (0: all).
+    writer : str
+        ``auto``, ``mpio`` or ``root`` (see :mod:`parsph.io.checkpoint`).
+    """
+
+    every_steps: int = 0
+    every_time: float = 0.0
+    every_wall: float = 0.0
+    keep: int = 3
+    writer: str = "auto"
 
 
 def check_runtime(scene: Scene) -> None:
@@ -82,6 +111,76 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
 
 
+def scene_record(resolved: Resolved) -> dict:
+    """What a checkpoint stores to rebuild ``resolved`` (see :func:`resolve_checkpoint`)."""
+    from parsph.scene_io import scene_to_toml
+
+    return {
+        "name": resolved.scene.name,
+        "text": scene_to_toml(resolved.scene),
+        "source": resolved.scene.source,
+        "builtin": resolved.builtin.name,
+        "overrides": {str(k): str(v) for k, v in resolved.overrides.items()},
+        "base_dir": str(Path(resolved.base_dir).resolve()) if resolved.base_dir else "",
+    }
+
+
+def resolve_checkpoint(ck, until: float | None = None) -> Resolved:
+    """The scene a checkpoint was written for, rebuilt from its stored TOML text, with
+    its built-in scene object (for the metrics); ``until`` replaces ``t_end``."""
+    from parsph.scene_io import load_scene
+
+    rec = ck.scene
+    base_dir = Path(rec["base_dir"]) if rec["base_dir"] else None
+    scene = load_scene(rec["text"], base_dir=base_dir)
+    scene = dataclasses.replace(scene, source=rec["source"])
+    if until is not None:
+        if until < ck.t:
+            raise SceneError("--until", f"{until} s is before the checkpoint time {ck.t} s")
+        scene = dataclasses.replace(scene, t_end=float(until))
+    check_runtime(scene)
+    scenes = registry()
+    if rec["builtin"] and rec["builtin"] not in scenes:
+        raise SceneError("checkpoint", f"built-in scene '{rec['builtin']}' is not in this parsph")
+    b = scenes[rec["builtin"]] if rec["builtin"] else BuiltinScene()
+    return Resolved(scene, b, base_dir, dict(rec["overrides"]))
+
+
+def same_scene(a: Scene, b: Scene) -> bool:
+    """True when two scenes differ at most in ``t_end`` and ``source`` (resuming a run)."""
+    from parsph.scene_io import scene_to_toml
+
+    def norm(s: Scene) -> str:
+        return scene_to_toml(dataclasses.replace(s, t_end=0.0))
+
+    return norm(a) == norm(b)
+
+
+def load_checkpoint(target: Path, seam: Seam):
+    """The newest good checkpoint at ``target`` (a file, or a run or checkpoint folder),
+    chosen by rank 0 (its warnings on stderr) and read by every rank; None if there is
+    none.  Raises :class:`~parsph.io.checkpoint.CheckpointError` if none verifies."""
+    from parsph.io.checkpoint import CheckpointError, find_good_checkpoint, read_checkpoint
+
+    chosen = None
+    if seam.is_root:
+        try:
+            ck = find_good_checkpoint(target)
+            chosen = ("ok", str(ck.path) if ck else None)
+        except CheckpointError as err:
+            chosen = ("error", str(err))
+    if seam.size > 1:
+        chosen = seam.bcast(chosen)
+    kind, value = chosen
+    if kind == "error":
+        raise CheckpointError(value)
+    if value is None:
+        return None
+    if seam.is_root:
+        return ck
+    return read_checkpoint(Path(value))
+
+
 def _layers_out(sim: Simulation) -> dict:
     out = {}
     for name, layer in sim.layers.items():
@@ -93,6 +192,18 @@ def _layers_out(sim: Simulation) -> dict:
     return out
 
 
+def _gauge_record(rec) -> dict | None:
+    if rec is None:
+        return None
+    st = rec.state()
+    return {
+        "names": [str(n) for n in st["names"]],
+        "quantities": [str(q) for q in st["quantities"]],
+        "t": st["t"],
+        "values": st["values"],
+    }
+
+
 def run(
     resolved: Resolved,
     out_dir: Path,
@@ -100,16 +211,50 @@ def run(
     seam: Seam | None = None,
     progress: bool = True,
     threads: int = 1,
+    checkpoints: CheckpointPolicy | None = None,
+    restart=None,
+    stop: StopRequest | None = None,
+    clock: WallClock | None = None,
 ) -> dict:
-    """Run ``resolved`` to its end time; returns the summary (also written to disk)."""
+    """Run ``resolved`` to its end time; returns the summary (also written to disk).
+
+    Parameters
+    ----------
+    resolved : Resolved
+        The scene (from :func:`resolve`, or :func:`resolve_checkpoint` on restart).
+    out_dir : Path
+        Output folder.
+    seam : Seam, optional
+        Parallel seam (serial by default).
+    progress : bool
+        Progress bar on rank 0.
+    threads : int
+        Numba threads per rank (reported in the summary).
+    checkpoints : CheckpointPolicy, optional
+        When to write checkpoints into ``out_dir/checkpoints`` (default: only on a stop).
+    restart : Checkpoint, optional
+        Continue from this checkpoint (read by :func:`load_checkpoint`) instead of t = 0.
+    stop : StopRequest, optional
+        A stop flag (set by SIGTERM/SIGUSR1 when installed): at the end of the step
+        where any rank has it set, the run writes a checkpoint and ends with status
+        "checkpointed".
+    clock : WallClock, optional
+        A wall-time limit: the run stops the same way before it is reached.
+    """
     from parsph.io import GaugeRecorder, VtkSeries, make_summary, write_summary
+    from parsph.io.checkpoint import FOLDER, write_checkpoint
     from parsph.io.snapshots import write_snapshot_h5
 
     seam = seam or SerialSeam()
+    policy = checkpoints or CheckpointPolicy()
     scene, b = resolved.scene, resolved.builtin
     out_dir = Path(out_dir)
     wall0 = time.perf_counter()
     sim = Simulation(scene, seam=seam, base_dir=resolved.base_dir)
+    if restart is not None:
+        # every rank holds every particle (replicated seam); a domain decomposition
+        # keeps its own share here
+        sim.restore_state(restart.simulation, restart.layers)
     root = seam.is_root
     if root:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -123,6 +268,11 @@ def run(
     )
     vtk = VtkSeries(out_dir) if (out.vtk and root) else None
     snap_index = 0
+    ck_record = scene_record(resolved)
+    wall_before, segments = 0.0, 1
+    next_ck_time = policy.every_time if policy.every_time > 0 else np.inf
+    wall_last_ck = time.perf_counter()
+    last_ck = None
 
     def write_output():
         nonlocal snap_index
@@ -144,12 +294,59 @@ def run(
         if rec is not None:
             rec.record(sim.t, sim.sample(np.asarray(gauges)))
 
-    state = b.start(sim)
+    def run_record() -> dict:
+        return {
+            "next_out": float(next_out),
+            "snap_index": int(snap_index),
+            "next_checkpoint_time": float(next_ck_time),
+            "wall_s": wall_before + time.perf_counter() - wall0,
+            "segments": segments,
+            "gauges": _gauge_record(rec),
+            "vtk": vtk.entries() if vtk is not None else None,
+            "scene_state": state,
+        }
+
+    def checkpoint() -> None:
+        nonlocal last_ck, wall_last_ck
+        info = write_checkpoint(
+            out_dir / FOLDER,
+            seam=seam,
+            layers={name: lay.arrays() for name, lay in sim.layers.items()},
+            simulation=sim.checkpoint_state(),
+            run=run_record(),
+            scene=ck_record,
+            keep=policy.keep,
+            writer=policy.writer,
+        )
+        last_ck = info
+        wall_last_ck = time.perf_counter()
+        if clock is not None:
+            clock.wrote(info.seconds)
+        if root and progress:
+            bar.note(
+                f"checkpoint {info.path.name} at t={sim.t:.6g} s ({info.writer} writer, "
+                f"{info.nbytes / 1e6:.1f} MB, {info.seconds:.2f} s)"
+            )
+
+    if restart is not None:
+        rr = restart.run
+        state = rr["scene_state"]
+        next_out, snap_index = rr["next_out"], rr["snap_index"]
+        next_ck_time = rr["next_checkpoint_time"]
+        wall_before, segments = rr["wall_s"], rr["segments"] + 1
+        if rec is not None and rr["gauges"] is not None:
+            rec = GaugeRecorder.from_state(rr["gauges"])
+        if vtk is not None and rr["vtk"] is not None:
+            vtk.restore(rr["vtk"])
+    else:
+        state = b.start(sim)
     bar = Progress(scene.t_end, enabled=progress and root)
     status, message = "completed", None
-    next_out = out.every if out.every > 0 else np.inf
-    write_output() if out.every > 0 else None
-    sample()
+    if restart is None:
+        next_out = out.every if out.every > 0 else np.inf
+        write_output() if out.every > 0 else None
+        sample()
+    watch = stop is not None or (clock is not None and clock.limit_s is not None)
     try:
         while sim.t < scene.t_end:
             sim.step(min(next_out, scene.t_end))
@@ -159,8 +356,28 @@ def run(
                 write_output()
                 next_out += out.every
             bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps)
+            if clock is not None:
+                clock.step_done()
+            halt = watch and seam.any(
+                (stop is not None and stop.requested) or (clock is not None and clock.near_limit())
+            )
+            due = policy.every_steps > 0 and sim.steps % policy.every_steps == 0
+            if sim.t >= next_ck_time:
+                due = True
+                while next_ck_time <= sim.t:
+                    next_ck_time += policy.every_time
+            if policy.every_wall > 0:
+                due = seam.any(time.perf_counter() - wall_last_ck >= policy.every_wall) or due
+            if sim.t < scene.t_end and (due or halt):
+                checkpoint()
+            if halt and sim.t < scene.t_end:
+                status = "checkpointed"
+                why = stop.signal if stop is not None and stop.requested else "wall time"
+                message = f"stopped by {why} at t={sim.t:.6g} s; resume from {last_ck.path}"
+                break
         bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps, force=True)
-        write_output()
+        if status == "completed":
+            write_output()
     except SimulationError as err:
         status, message = "failed", str(err)
         if root:
@@ -174,7 +391,7 @@ def run(
             )
     finally:
         bar.close()
-    wall = time.perf_counter() - wall0
+    wall = wall_before + time.perf_counter() - wall0
     if status == "completed":
         metrics, refs = b.metrics(sim, state)
     else:
@@ -196,6 +413,11 @@ def run(
     )
     summary["dt_min"] = sim.dt_min if np.isfinite(sim.dt_min) else sim.dt
     summary["operators"] = list(sim.operators)
+    summary["segments"] = segments
+    if restart is not None:
+        summary["restarted_from"] = str(restart.path)
+    if last_ck is not None:
+        summary["checkpoint"] = str(last_ck.path)
     if root:
         if rec is not None:
             rec.to_csv(out_dir / "gauges.csv")

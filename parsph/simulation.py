@@ -476,3 +476,41 @@ class Simulation:
             ws = self.sources("soil", self.soil.x, self.soil.v, self.soil.h)
             top = top + self.soil_depth_at(lay.x, ws)
         return top
+
+    # ------------------------------------------------------------------ checkpoints
+    #: Attributes that, with the layers' particle arrays, determine every later step.
+    CHECKPOINT_ATTRS = ("t", "steps", "dt", "dt_min", "dt_cfl_first", "volume0")
+
+    def checkpoint_parts(self) -> dict:
+        """Components with a state of their own (``checkpoint_state``/``restore_state``
+        methods), by name; e.g. open boundaries' counters.  None yet."""
+        return {}
+
+    def checkpoint_state(self) -> dict:
+        """Everything besides the particles that the next steps depend on (a tree of
+        floats, ints, None, dicts and arrays; see :mod:`parsph.io.checkpoint`)."""
+        state = {k: getattr(self, k) for k in self.CHECKPOINT_ATTRS}
+        state["volume0"] = dict(self.volume0)
+        for name, part in self.checkpoint_parts().items():
+            state[name] = part.checkpoint_state()
+        return state
+
+    def restore_state(self, state: dict, layers: dict[str, dict[str, np.ndarray]]) -> None:
+        """Continue from a checkpoint: the owned particles ``layers`` (name -> arrays)
+        and :meth:`checkpoint_state` output ``state``."""
+        if set(layers) != set(self.layers):
+            raise ValueError(
+                f"checkpoint has layers {sorted(layers)}, the scene has {sorted(self.layers)}"
+            )
+        for name, arrays in layers.items():
+            lay = self.layers[name]
+            if set(arrays) != set(lay.arrays()):
+                raise ValueError(f"checkpoint arrays of {name}: {sorted(arrays)}")
+            for key, a in arrays.items():
+                setattr(lay, key, np.ascontiguousarray(a, dtype=getattr(lay, key).dtype))
+        for k in self.CHECKPOINT_ATTRS:
+            setattr(self, k, state[k])
+        self.steps = int(self.steps)
+        self.volume0 = {k: float(v) for k, v in state["volume0"].items()}
+        for name, part in self.checkpoint_parts().items():
+            part.restore_state(state[name])

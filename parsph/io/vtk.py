@@ -136,6 +136,16 @@ class VtkSeries:
         self.close()
         return path
 
+    def entries(self) -> dict[str, list[tuple[float, str]]]:
+        """The frames written so far, by layer: ``(t, relative path)`` (for checkpoints)."""
+        return {layer: list(e) for layer, e in self._entries.items()}
+
+    def restore(self, entries: dict) -> None:
+        """Continue a series after a restart from :meth:`entries` output."""
+        self._entries = {
+            str(layer): [(float(t), str(rel)) for t, rel in e] for layer, e in entries.items()
+        }
+
     def close(self) -> None:
         """(Re)write the ``.pvd`` collection of every layer (safe to call repeatedly)."""
         for layer in self._entries:

@@ -37,6 +37,25 @@ class Seam:
         """End the whole job from any rank with ``message``."""
         raise SystemExit(f"parsph: {message}")
 
+    def allgather(self, obj) -> list:
+        """A small Python object from every rank, as a list in rank order, on every rank."""
+        raise NotImplementedError
+
+    def any(self, flag: bool) -> bool:
+        """True on every rank when ``flag`` is true on any rank (a real cross-rank
+        reduction even where the other reductions are local, e.g. stop requests)."""
+        raise NotImplementedError
+
+    def output_count(self, n: int) -> int:
+        """How many of this rank's ``n`` owned particles it writes to shared files
+        (checkpoints): all of them, except under replication where rank 0 writes all."""
+        return int(n)
+
+    @property
+    def comm(self):
+        """The mpi4py communicator of the ranks (for parallel HDF5), or None when serial."""
+        return None
+
     @property
     def is_root(self) -> bool:
         return self.rank == 0
@@ -60,6 +79,12 @@ class SerialSeam(Seam):
     def bcast(self, obj):
         return obj
 
+    def allgather(self, obj) -> list:
+        return [obj]
+
+    def any(self, flag: bool) -> bool:
+        return bool(flag)
+
 
 class MpiSeam(Seam):
     """MPI implementation (mpi4py).  Reductions are done in rank order on rank 0
@@ -69,9 +94,13 @@ class MpiSeam(Seam):
         from mpi4py import MPI
 
         self.MPI = MPI
-        self.comm = comm if comm is not None else MPI.COMM_WORLD
+        self._comm = comm if comm is not None else MPI.COMM_WORLD
         self.rank = self.comm.Get_rank()
         self.size = self.comm.Get_size()
+
+    @property
+    def comm(self):
+        return self._comm
 
     def _ordered(self, value: float, op) -> float:
         values = np.empty(self.size)
@@ -109,6 +138,12 @@ class MpiSeam(Seam):
     def bcast(self, obj):
         return self.comm.bcast(obj, root=0)
 
+    def allgather(self, obj) -> list:
+        return self.comm.allgather(obj)
+
+    def any(self, flag: bool) -> bool:
+        return self.max(1.0 if flag else 0.0) > 0.0
+
     def abort(self, message: str, code: int = 1) -> None:
         import sys
 
@@ -136,6 +171,19 @@ class ReplicatedSeam(SerialSeam):
 
     def bcast(self, obj):
         return self.inner.bcast(obj)
+
+    def allgather(self, obj) -> list:
+        return self.inner.allgather(obj)
+
+    def any(self, flag: bool) -> bool:
+        return self.inner.any(flag)
+
+    def output_count(self, n: int) -> int:
+        return int(n) if self.rank == 0 else 0
+
+    @property
+    def comm(self):
+        return self.inner.comm
 
     def abort(self, message: str, code: int = 1) -> None:
         self.inner.abort(message, code)

@@ -1,0 +1,116 @@
+"""Stopping a run cleanly: signals (SIGTERM, SIGUSR1) and a wall-time limit.
+
+A signal only sets a flag; the run loop looks at it at the end of every step,
+and all ranks agree on it through the seam (:meth:`Seam.any`), so they write
+the same checkpoint and stop after the same step.  A batch system's warning
+signal (SLURM ``--signal=USR1@300``, or the SIGTERM at the time limit) thus
+ends the run with a checkpoint and status "checkpointed".
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+
+STOP_SIGNALS = ("SIGTERM", "SIGUSR1")
+
+
+def parse_walltime(text: str) -> float:
+    """Seconds of ``[[D-]HH:]MM:SS`` or plain seconds (SLURM's ``--time`` forms)."""
+    text = str(text).strip()
+    days = 0
+    if "-" in text:
+        d, text = text.split("-", 1)
+        days = int(d)
+    parts = [float(p) for p in text.split(":")]
+    if not 1 <= len(parts) <= 3 or any(p < 0 for p in parts):
+        raise ValueError(f"wall time must be HH:MM:SS, got {text!r}")
+    seconds = 0.0
+    for p in parts:
+        seconds = seconds * 60 + p
+    return days * 86400 + seconds
+
+
+class StopRequest:
+    """A flag set by SIGTERM or SIGUSR1 (while :meth:`install` ed), or by hand.
+
+    Use as a context manager: the previous handlers come back on exit.
+    """
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+        self._old: dict = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.signal is not None
+
+    def request(self, why: str = "request") -> None:
+        self.signal = self.signal or why
+
+    def _handler(self, signum, frame) -> None:
+        self.request(signal.Signals(signum).name)
+
+    def install(self) -> StopRequest:
+        for name in STOP_SIGNALS:
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                try:
+                    self._old[sig] = signal.signal(sig, self._handler)
+                except ValueError:  # not the main thread: signals stay as they were
+                    pass
+        return self
+
+    def uninstall(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+    def __enter__(self) -> StopRequest:
+        return self.install()
+
+    def __exit__(self, *exc) -> None:
+        self.uninstall()
+
+
+class WallClock:
+    """Whether the next step and a checkpoint still fit before a wall-time limit.
+
+    Parameters
+    ----------
+    limit_s : float or None
+        Wall-time limit in seconds, counted from ``start`` (None: no limit).
+    margin_s : float
+        Fixed safety margin in seconds, on top of the estimate.
+    start : float, optional
+        ``time.monotonic()`` at the job's start (default: now).
+
+    The run stops when ``elapsed + margin_s + 2 * slowest step + 2 * slowest
+    checkpoint write`` reaches the limit.
+    """
+
+    def __init__(self, limit_s: float | None, margin_s: float = 0.0, start: float | None = None):
+        self.limit_s = limit_s
+        self.margin_s = float(margin_s)
+        self.start = time.monotonic() if start is None else start
+        self.step_s = 0.0
+        self.write_s = 0.0
+        self._last = time.monotonic()
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.start
+
+    def step_done(self) -> None:
+        now = time.monotonic()
+        self.step_s = max(self.step_s, now - self._last)
+        self._last = now
+
+    def wrote(self, seconds: float) -> None:
+        self.write_s = max(self.write_s, seconds)
+        self._last = time.monotonic()
+
+    def near_limit(self) -> bool:
+        if self.limit_s is None:
+            return False
+        need = self.margin_s + 2.0 * self.step_s + 2.0 * self.write_s
+        return self.elapsed() + need >= self.limit_s
