@@ -332,7 +332,10 @@ def run(
         rr = restart.run
         state = rr["scene_state"]
         next_out, snap_index = rr["next_out"], rr["snap_index"]
-        next_ck_time = rr["next_checkpoint_time"]
+        if policy.every_time > 0:
+            stored = rr["next_checkpoint_time"]
+            k = np.floor(sim.t / policy.every_time) + 1
+            next_ck_time = stored if sim.t < stored < np.inf else k * policy.every_time
         wall_before, segments = rr["wall_s"], rr["segments"] + 1
         if rec is not None and rr["gauges"] is not None:
             rec = GaugeRecorder.from_state(rr["gauges"])
@@ -358,11 +361,11 @@ def run(
             bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps)
             if clock is not None:
                 clock.step_done()
-            halt = watch and seam.any(
-                (stop is not None and stop.requested) or (clock is not None and clock.near_limit())
-            )
+            asked = stop is not None and stop.requested
+            late = clock is not None and clock.near_limit()
+            halt = watch and seam.any(asked or late)
             due = policy.every_steps > 0 and sim.steps % policy.every_steps == 0
-            if sim.t >= next_ck_time:
+            if policy.every_time > 0 and sim.t >= next_ck_time:
                 due = True
                 while next_ck_time <= sim.t:
                     next_ck_time += policy.every_time
@@ -372,7 +375,11 @@ def run(
                 checkpoint()
             if halt and sim.t < scene.t_end:
                 status = "checkpointed"
-                why = stop.signal if stop is not None and stop.requested else "wall time"
+                why = (
+                    (stop.signal or "a stop request")
+                    if asked
+                    else ("wall time" if late else "a stop request on another rank")
+                )
                 message = f"stopped by {why} at t={sim.t:.6g} s; resume from {last_ck.path}"
                 break
         bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps, force=True)

@@ -1,0 +1,549 @@
+"""Checkpoints and restart: bitwise restart equivalence, verification, faults, signals.
+
+Restart equivalence is bitwise: every array of the final snapshot (all
+particle fields, sorted by global id), the metrics, the step count, the
+smallest step and the gauge histories of a restarted run equal those of the
+uninterrupted run exactly (``np.array_equal``, ``==``).  The MPI cases
+(2 -> 2, 2 -> 1, 1 -> 2 ranks, through the rank-0 writer and, where h5py has
+MPI, the mpio writer) run under ``mpiexec -n 2 python -m pytest --with-mpi -m mpi``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from parsph.io.checkpoint import (
+    CheckpointError,
+    find_good_checkpoint,
+    flatten_tree,
+    list_checkpoints,
+    mpio_available,
+    read_checkpoint,
+    write_checkpoint,
+)
+from parsph.parallel import SerialSeam
+from parsph.run import CheckpointPolicy, resolve, resolve_checkpoint, run
+from parsph.stopping import StopRequest, WallClock, parse_walltime
+
+REPO = Path(__file__).resolve().parents[1]
+
+# a coarse two-layer landslide into a lake (gauges at x = 6 and 8) and a dam break
+LAKE = (
+    "bouchut-lake",
+    {
+        "params.soil_spacing": "0.05",
+        "params.water_spacing": "0.1",
+        "params.length": "12",
+        "params.t_end": "0.5",
+    },
+)
+DAM = ("dam-break-dry", {"water.spacing": "0.04", "scene.t_end": "0.4", "output.every": "0.1"})
+
+
+def _run(case, out, seam=None, **kw) -> dict:
+    name, sets = case
+    return run(resolve(name, sets), out, seam=seam, progress=False, **kw)
+
+
+def _restart(path, out, seam=None, until=None, **kw) -> dict:
+    ck = read_checkpoint(path)
+    return run(resolve_checkpoint(ck, until), out, seam=seam, progress=False, restart=ck, **kw)
+
+
+def _final_snapshot(out: Path) -> dict[str, np.ndarray]:
+    """Every dataset of the last snapshot (particles sorted by gid), by path."""
+    path = sorted((Path(out) / "snapshots").glob("snap_*.h5"))[-1]
+    arrays = {"name": path.name}
+    with h5py.File(path) as h5:
+        h5.visititems(
+            lambda k, d: arrays.__setitem__(k, d[()]) if isinstance(d, h5py.Dataset) else None
+        )
+        arrays["t"] = h5.attrs["t"]
+    return arrays
+
+
+def assert_same_run(a: Path, b: Path, sa: dict, sb: dict) -> None:
+    """Bitwise equality of two runs' final states, metrics, steps and gauge records."""
+    fa, fb = _final_snapshot(a), _final_snapshot(b)
+    assert set(fa) == set(fb)
+    assert any(k.endswith("/x") for k in fa)
+    for k in fa:
+        assert np.array_equal(fa[k], fb[k]), k
+    assert sa["metrics"] == sb["metrics"]
+    assert sa["steps"] == sb["steps"] and sa["t_end"] == sb["t_end"]
+    assert sa["dt_min"] == sb["dt_min"]
+    if (Path(a) / "gauges.csv").exists():
+        assert (Path(a) / "gauges.csv").read_bytes() == (Path(b) / "gauges.csv").read_bytes()
+
+
+class StopAfter(StopRequest):
+    """A stop request that fires after ``n`` checks (one check per step): an interruption."""
+
+    def __init__(self, n: int):
+        super().__init__()
+        self.n = n
+
+    @property
+    def requested(self) -> bool:
+        self.n -= 1
+        return self.n <= 0 or self.signal is not None
+
+
+# --------------------------------------------------------------------- trees
+
+
+def test_tree_round_trip_keeps_types(tmp_path):
+    seam = SerialSeam()
+    tree = {
+        "steps": 3,
+        "t": 0.1 + 0.2,
+        "flag": True,
+        "none": None,
+        "name": "lac d'été",
+        "inf": float("inf"),
+        "nested": {"a": [1, 2.5, (3, None)], "empty": {}, "arr": np.arange(6.0).reshape(2, 3)},
+        "np": np.float64(1.0 / 3.0),
+        "ints": np.array([1, -2], np.int32),
+        "mask": np.array([True, False]),
+    }
+    info = write_checkpoint(
+        tmp_path,
+        seam=seam,
+        layers={"water": {"gid": np.arange(3), "h": np.ones(3)}},
+        simulation={"t": 0.5, "steps": 3, "extra": tree},
+        run={"x": []},
+        scene={"text": ""},
+    )
+    ck = read_checkpoint(info.path)
+    back = ck.simulation["extra"]
+    assert back.keys() == tree.keys()
+    assert back["nested"]["a"] == [1, 2.5, (3, None)]
+    assert isinstance(back["nested"]["a"][2], tuple) and back["nested"]["empty"] == {}
+    for k in ("steps", "t", "flag", "none", "name", "inf"):
+        assert back[k] == tree[k] and type(back[k]) is type(tree[k])
+    assert type(back["np"]) is np.float64 and back["np"] == tree["np"]
+    for k in ("ints", "mask"):
+        assert back[k].dtype == tree[k].dtype and np.array_equal(back[k], tree[k])
+    assert np.array_equal(back["nested"]["arr"], tree["nested"]["arr"])
+    assert ck.run == {"x": []}
+    with h5py.File(info.path) as h5:
+        assert h5.attrs["format"] == "parsph-checkpoint" and h5.attrs["format_version"] == 1
+        assert h5["particles/water/h"].attrs["units"] == "m"
+        assert h5["simulation/t"].attrs["units"] == "s"
+
+
+@pytest.mark.parametrize(
+    "bad, where",
+    [({"s": {1, 2}}, "set at /s"), ({"o": object()}, "object at /o"), ({1: 2.0}, "key 1")],
+)
+def test_tree_refuses_what_it_cannot_store(bad, where):
+    with pytest.raises(CheckpointError, match=where):
+        flatten_tree(bad)
+
+
+def test_walltime_parsing_and_clock():
+    assert parse_walltime("01:02:03") == 3723
+    assert parse_walltime("2-00:00:10") == 2 * 86400 + 10
+    assert parse_walltime("90") == 90
+    with pytest.raises(ValueError):
+        parse_walltime("1:2:3:4")
+    clock = WallClock(10.0, margin_s=2.0, start=time.monotonic() - 7.0)
+    assert not clock.near_limit()
+    clock.step_s = 0.6  # 7 + 2 + 1.2 > 10: the next step and a write might not fit
+    assert clock.near_limit()
+    assert not WallClock(None).near_limit()
+
+
+# --------------------------------------------------------------------- restart equivalence
+
+
+def test_restart_equivalence_two_layers(tmp_path):
+    """1 -> 1 ranks, both layers with gauges: full run vs restart from its middle checkpoint,
+    and vs a run without checkpoints (writing them does not change the physics)."""
+    plain = _run(LAKE, tmp_path / "plain")
+    full = _run(LAKE, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=8, keep=0))
+    cks = list_checkpoints(tmp_path / "full")
+    assert len(cks) >= 3
+    assert_same_run(tmp_path / "plain", tmp_path / "full", plain, full)
+    mid = cks[len(cks) // 2]
+    again = _restart(mid, tmp_path / "again")
+    assert again["restarted_from"] == str(mid) and again["segments"] == 2
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+    with h5py.File(mid) as h5:
+        assert set(h5["particles"]) == {"water", "soil"}
+        assert h5.attrs["writer"] == "root"
+
+
+def test_interrupted_run_restarts_bitwise(tmp_path):
+    """A water scene with snapshots: stopped after 37 steps (status checkpointed, outputs
+    clipped at output times) then restarted to the end equals the run to the end."""
+    full = _run(DAM, tmp_path / "full")
+    stopped = _run(DAM, tmp_path / "cut", stop=StopAfter(37))
+    assert stopped["status"] == "checkpointed" and stopped["steps"] == 37
+    summary = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    assert summary["status"] == "checkpointed" and summary["checkpoint"].endswith(
+        "ckpt_00000037.h5"
+    )
+    ck = find_good_checkpoint(tmp_path / "cut")
+    assert ck.step == 37 and ck.t < 0.4
+    resumed = _restart(ck.path, tmp_path / "resumed")
+    assert_same_run(tmp_path / "full", tmp_path / "resumed", full, resumed)
+    # the snapshot series continues where it stopped: same files, same contents
+    names = sorted(p.name for p in (tmp_path / "full" / "snapshots").glob("*.h5"))
+    later = sorted(p.name for p in (tmp_path / "resumed" / "snapshots").glob("*.h5"))
+    assert later == [n for n in names if n >= later[0]] and len(later) >= 2
+    for n in later:
+        with h5py.File(tmp_path / "full" / "snapshots" / n) as a:
+            with h5py.File(tmp_path / "resumed" / "snapshots" / n) as b:
+                assert a.attrs["t"] == b.attrs["t"]
+                for lay in a:
+                    for k in a[lay]:
+                        assert np.array_equal(a[lay][k][()], b[lay][k][()]), (n, lay, k)
+
+
+def test_restart_until_extends_the_run(tmp_path):
+    """--until past the original end: continuing a 0.2 s run to 0.4 s equals a 0.4 s run
+    when the 0.2 s end was not a clipped step (an output time of both runs)."""
+    name, sets = DAM
+    full = _run(DAM, tmp_path / "full")
+    short = dict(sets, **{"scene.t_end": "0.2"})
+    _run((name, short), tmp_path / "short", checkpoints=CheckpointPolicy(every_time=0.1))
+    ck = list_checkpoints(tmp_path / "short")[-1]
+    assert read_checkpoint(ck).t >= 0.1
+    longer = _restart(ck, tmp_path / "longer", until=0.4)
+    assert_same_run(tmp_path / "full", tmp_path / "longer", full, longer)
+
+
+def test_resume_from_cli_and_scene_mismatch(tmp_path, capsys):
+    from parsph.cli import main
+
+    out = str(tmp_path / "r")
+    base = ["run", "dam-break-dry", "--out", out, "--quiet"]
+    sets = sum((["--set", f"{k}={v}"] for k, v in DAM[1].items()), [])
+    assert main(base + sets + ["--checkpoint-every-steps", "40"]) == 0
+    first = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert main(base + sets + ["--resume"]) == 0  # resumes from the last checkpoint
+    second = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert second["restarted_from"].endswith(f"ckpt_{first['steps'] // 40 * 40:08d}.h5")
+    assert second["metrics"] == first["metrics"] and second["steps"] == first["steps"]
+    bad = base + sets + ["--set", "water.spacing=0.05", "--resume"]
+    assert main(bad) == 2
+    assert "different scene" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------- verification and faults
+
+
+@pytest.fixture(scope="module")
+def lake_checkpoints(tmp_path_factory):
+    """A two-layer run with three checkpoints kept (of five written) and its summary."""
+    out = tmp_path_factory.mktemp("lake")
+    summary = _run(LAKE, out / "run", checkpoints=CheckpointPolicy(every_steps=6, keep=3))
+    return out / "run", summary
+
+
+def test_keep_last_k(lake_checkpoints):
+    out, summary = lake_checkpoints
+    cks = list_checkpoints(out)
+    last = summary["steps"] // 6 * 6
+    if last == summary["steps"]:
+        last -= 6  # no checkpoint at the end of a completed run
+    assert [p.name for p in cks] == [f"ckpt_{s:08d}.h5" for s in (last - 12, last - 6, last)]
+
+
+def _copy_run(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_truncated_newest_falls_back_to_previous(lake_checkpoints, tmp_path, capsys):
+    out, summary = lake_checkpoints
+    run_dir = _copy_run(out, tmp_path / "run")
+    cks = list_checkpoints(run_dir)
+    with open(cks[-1], "r+b") as fh:
+        fh.truncate(cks[-1].stat().st_size // 2)
+    with pytest.raises(CheckpointError, match="cannot be opened as HDF5"):
+        read_checkpoint(cks[-1])
+    ck = find_good_checkpoint(run_dir)
+    err = capsys.readouterr().err
+    assert ck.path == cks[-2]
+    assert "skipping damaged checkpoint" in err and cks[-1].name in err
+    assert "using the previous good checkpoint" in err
+    again = _restart(ck.path, tmp_path / "again")
+    assert_same_run(out, tmp_path / "again", summary, again)
+
+
+def test_altered_bytes_are_refused(lake_checkpoints, tmp_path, capsys):
+    """One flipped bit in the raw data of a particle array: the checksum catches it."""
+    out, _ = lake_checkpoints
+    run_dir = _copy_run(out, tmp_path / "run")
+    newest = list_checkpoints(run_dir)[-1]
+    with h5py.File(newest) as h5:
+        offset = h5["particles/soil/h"].id.get_offset() + 8 * 3
+    with open(newest, "r+b") as fh:
+        fh.seek(offset)
+        byte = fh.read(1)
+        fh.seek(offset)
+        fh.write(bytes([byte[0] ^ 0x01]))
+    with pytest.raises(CheckpointError, match=r"checksum mismatch in particles/soil/h"):
+        read_checkpoint(newest)
+    # an explicit file: refused, and the previous one in its folder is used
+    ck = find_good_checkpoint(newest)
+    assert ck.path == list_checkpoints(run_dir)[-2]
+    assert "checksum mismatch" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda h5: h5.attrs.__setitem__("format_version", 99), "format version 99"),
+        (lambda h5: h5.attrs.__setitem__("complete", False), "incomplete"),
+        (lambda h5: h5["particles/water"].attrs.__setitem__("count", 5), "do not add up"),
+        (lambda h5: h5["run/next_out"].__setitem__((), 7.0), "checksum mismatch in run/next_out"),
+    ],
+)
+def test_inconsistent_files_are_refused(lake_checkpoints, tmp_path, edit, message):
+    out, _ = lake_checkpoints
+    path = tmp_path / "ckpt_00000006.h5"
+    shutil.copy(list_checkpoints(out)[-1], path)
+    with h5py.File(path, "r+") as h5:
+        edit(h5)
+    with pytest.raises(CheckpointError, match=message):
+        read_checkpoint(path)
+
+
+def test_no_valid_checkpoint_is_an_error(tmp_path, capsys):
+    from parsph.cli import main
+
+    d = tmp_path / "run" / "checkpoints"
+    d.mkdir(parents=True)
+    (d / "ckpt_00000001.h5").write_bytes(b"not hdf5")
+    assert find_good_checkpoint(tmp_path / "empty") is None
+    with pytest.raises(CheckpointError, match="no valid checkpoint"):
+        find_good_checkpoint(tmp_path / "run")
+    assert main(["restart", str(tmp_path / "run"), "--quiet"]) == 2
+    assert "no valid checkpoint" in capsys.readouterr().err
+
+
+KILL_WRITER = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    import parsph.io.checkpoint as c
+    from parsph.parallel import SerialSeam
+
+    def write(step, n):
+        c.write_checkpoint(
+            sys.argv[1], seam=SerialSeam(), keep=3,
+            layers={"water": {"gid": np.arange(n), "x": np.zeros((n, 2)), "h": np.ones(n)}},
+            simulation={"t": float(step), "steps": step}, run={}, scene={"text": ""},
+        )
+
+    write(1, 1000)
+    real = c._dataset_attrs
+    def slow(ds, f):  # hold the writer inside the large write until it is killed
+        real(ds, f)
+        if f.name == "x":
+            print("writing", flush=True)
+            time.sleep(60)
+    c._dataset_attrs = slow
+    write(2, 2_000_000)
+    """
+)
+
+
+def test_sigkill_during_write_keeps_previous_checkpoint(tmp_path):
+    folder = tmp_path / "checkpoints"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    p = subprocess.Popen(
+        [sys.executable, "-c", KILL_WRITER, str(folder)], stdout=subprocess.PIPE, env=env
+    )
+    try:
+        assert p.stdout.readline().strip() == b"writing"
+        temps = list(folder.glob(".ckpt_00000002.h5.tmp-*"))
+        assert len(temps) == 1 and temps[0].stat().st_size > 0
+    finally:
+        p.kill()
+        p.wait(30)
+    assert p.returncode == -signal.SIGKILL
+    assert [c.name for c in list_checkpoints(tmp_path)] == ["ckpt_00000001.h5"]
+    ck = find_good_checkpoint(tmp_path)
+    assert ck.step == 1 and np.array_equal(ck.layers["water"]["gid"], np.arange(1000))
+    # the next write removes the dead writer's temporary
+    write_checkpoint(
+        folder,
+        seam=SerialSeam(),
+        layers={"water": {"gid": np.arange(2)}},
+        simulation={"t": 2.0, "steps": 2},
+        run={},
+        scene={},
+    )
+    assert not list(folder.glob(".ckpt_*")) and len(list_checkpoints(folder)) == 2
+
+
+def test_sigkill_mid_write_then_restart(tmp_path):
+    """The same with a real run: a killed checkpoint write of a running scene leaves the
+    previous checkpoint, which restarts to the uninterrupted result."""
+    script = textwrap.dedent(
+        """
+        import sys, time
+        import parsph.io.checkpoint as c
+        from parsph.run import CheckpointPolicy, resolve, run
+        calls = []
+        real = c._dataset_attrs
+        def slow(ds, f):
+            real(ds, f)
+            if f.name == "h":
+                calls.append(1)
+                if len(calls) == 3:  # inside the third checkpoint write
+                    print("writing", flush=True)
+                    time.sleep(60)
+        c._dataset_attrs = slow
+        name, sets = sys.argv[2], dict(a.split("=", 1) for a in sys.argv[3:])
+        run(resolve(name, sets), sys.argv[1], progress=False,
+            checkpoints=CheckpointPolicy(every_steps=10))
+        """
+    )
+    name, sets = DAM
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    args = [sys.executable, "-c", script, str(tmp_path / "cut"), name]
+    p = subprocess.Popen(
+        args + [f"{k}={v}" for k, v in sets.items()], stdout=subprocess.PIPE, env=env
+    )
+    try:
+        assert p.stdout.readline().strip() == b"writing"
+    finally:
+        p.kill()
+        p.wait(30)
+    assert [c.name for c in list_checkpoints(tmp_path / "cut")] == [
+        "ckpt_00000010.h5",
+        "ckpt_00000020.h5",
+    ]
+    assert list((tmp_path / "cut" / "checkpoints").glob(".ckpt_00000030.h5.tmp-*"))
+    full = _run(DAM, tmp_path / "full")
+    ck = find_good_checkpoint(tmp_path / "cut")
+    assert ck.step == 20
+    again = _restart(ck.path, tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+
+
+def _parsph(*args: str) -> list[str]:
+    return [sys.executable, "-m", "parsph.cli", *args]
+
+
+def test_sigterm_mid_run_checkpoints_and_exits_zero(tmp_path):
+    """A running ``parsph run`` gets SIGTERM: it ends after the current step with a valid
+    checkpoint, exit code 0 and status checkpointed; the restart completes the run."""
+    out = tmp_path / "run"
+    cmd = _parsph(
+        "run", "dam-break-dry", "--out", str(out), "--set", "water.spacing=0.04",
+        "--set", "scene.t_end=1000", "--checkpoint-every-steps", "50",
+    )  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not list_checkpoints(out) and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.05)
+        assert list_checkpoints(out), "the run wrote no periodic checkpoint"
+        sent = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        stdout, stderr = p.communicate(timeout=60)
+        took = time.monotonic() - sent
+    finally:
+        p.kill()
+    assert p.returncode == 0, stderr.decode()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "checkpointed" and "SIGTERM" in summary["message"]
+    ck = read_checkpoint(summary["checkpoint"])
+    assert ck.step == summary["steps"] and ck.t == summary["t_end"] < 1000
+    assert took < 30
+    # restart it to a near end time: completes
+    r = subprocess.run(
+        _parsph("restart", str(out), "--until", str(ck.t + 0.05), "--quiet"),
+        capture_output=True,
+        env=env,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr.decode()
+    assert json.loads((out / "summary.json").read_text())["status"] == "completed"
+
+
+def test_walltime_stops_with_a_checkpoint(tmp_path):
+    clock = WallClock(3.0, margin_s=0.0, start=time.monotonic())
+    name, sets = DAM
+    s = _run((name, dict(sets, **{"scene.t_end": "1000"})), tmp_path / "w", clock=clock)
+    assert s["status"] == "checkpointed" and "wall time" in s["message"]
+    assert read_checkpoint(s["checkpoint"]).step == s["steps"]
+    assert clock.elapsed() < 3.0 + 5.0
+
+
+# --------------------------------------------------------------------- MPI
+
+
+def _mpi_seam():
+    from parsph.parallel import MpiSeam, ReplicatedSeam
+
+    return ReplicatedSeam(MpiSeam())
+
+
+WRITERS = ["root", pytest.param("mpio", marks=pytest.mark.skipif(
+    not mpio_available(), reason="h5py without MPI (the mpio lane runs it)"))]  # fmt: skip
+
+
+@pytest.mark.mpi(min_size=2)
+@pytest.mark.parametrize("writer", WRITERS)
+def test_mpi_restart_equivalence(tmp_path_factory, writer):
+    """2 -> 2 and 2 -> 1 ranks (and 1 -> 2), two layers: bitwise equal to the 2-rank run."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    seam = _mpi_seam()
+    base = Path(comm.bcast(str(tmp_path_factory.mktemp("mpi")) if comm.rank == 0 else None))
+    policy = CheckpointPolicy(every_steps=8, keep=0, writer=writer)
+    full = _run(LAKE, base / "full", seam=seam, checkpoints=policy)
+    cks = list_checkpoints(base / "full")
+    mid = cks[len(cks) // 2]
+    with h5py.File(mid) as h5:
+        assert h5.attrs["writer"] == writer and h5.attrs["ranks"] == comm.size
+    two = _restart(mid, base / "two", seam=seam, checkpoints=policy)
+    comm.Barrier()
+    if comm.rank == 0:
+        assert_same_run(base / "full", base / "two", full, two)
+        one = _restart(mid, base / "one")  # 2 -> 1
+        assert_same_run(base / "full", base / "one", full, one)
+        _run(LAKE, base / "serial", checkpoints=CheckpointPolicy(every_steps=8, keep=0))
+    comm.Barrier()
+    serial_mid = list_checkpoints(base / "serial")[len(cks) // 2]
+    back = _restart(serial_mid, base / "up", seam=seam)  # 1 -> 2
+    comm.Barrier()
+    if comm.rank == 0:
+        assert_same_run(base / "full", base / "up", full, back)
+
+
+@pytest.mark.mpi(min_size=2)
+def test_mpi_stop_is_agreed_by_all_ranks(tmp_path_factory):
+    """Only rank 1 is asked to stop: both ranks stop after the same step, none hangs."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    seam = _mpi_seam()
+    base = Path(comm.bcast(str(tmp_path_factory.mktemp("stop")) if comm.rank == 0 else None))
+    stop = StopAfter(25) if comm.rank == 1 else StopRequest()
+    s = _run(DAM, base / "cut", seam=seam, stop=stop)
+    steps = comm.allgather(s["steps"])
+    assert steps == [25] * comm.size and s["status"] == "checkpointed"
+    comm.Barrier()
+    assert read_checkpoint(s["checkpoint"]).step == 25
