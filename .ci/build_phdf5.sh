@@ -16,7 +16,7 @@ mpiexec_deb=/usr/bin/mpiexec.mpich
 
 have_mpio() {
     [ -x "$venv/bin/python" ] && [ -x "$mpiexec_deb" ] &&
-        "$venv/bin/python" -c 'import sys, h5py, mpi4py, numba, pytest, pytest_mpi
+        "$venv/bin/python" -c 'import sys, h5py, mpi4py, numba, matplotlib, pytest, pytest_mpi
 sys.exit(0 if h5py.get_config().mpi else 1)' 2>/dev/null
 }
 
@@ -42,7 +42,7 @@ mpicc_deb=/usr/bin/mpicc.mpich
 mkdir -p "$(dirname "$venv")"
 [ -x "$venv/bin/python" ] || python3 -m venv "$venv"
 "$venv/bin/python" -m pip install -q --upgrade pip setuptools wheel
-"$venv/bin/python" -m pip install -q numpy numba pytest pytest-mpi "cython>=3" pkgconfig
+"$venv/bin/python" -m pip install -q numpy numba matplotlib pytest pytest-mpi "cython>=3" pkgconfig
 # mpi4py first: h5py's build imports it
 CC="$mpicc_deb" MPICC="$mpicc_deb" \
     "$venv/bin/python" -m pip install -q --no-build-isolation --no-binary mpi4py mpi4py

@@ -494,7 +494,7 @@ def test_walltime_stops_with_a_checkpoint(tmp_path):
 
 
 def _mpi_seam():
-    from parsph.parallel import MpiSeam, ReplicatedSeam
+    from parsph.parallel.seam import MpiSeam, ReplicatedSeam
 
     return ReplicatedSeam(MpiSeam())
 
