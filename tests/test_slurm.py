@@ -1,0 +1,195 @@
+"""The SLURM job scripts, run here with a local stand-in for sbatch, srun and scancel.
+
+``tests/fake_slurm`` holds the stand-ins: ``sbatch`` queues a job (script,
+environment, dependency, array) in a folder, ``srun`` becomes ``mpiexec -n
+NTASKS``, ``scancel`` drops a queued job.  :func:`schedule` plays the scheduler:
+it runs the queued jobs one after another with bash (``SLURM_JOB_ID``,
+``SLURM_NTASKS`` from the script's ``#SBATCH --ntasks``, ``SLURM_ARRAY_TASK_ID``)
+and can send a job the time-limit warning (SIGUSR1 to the batch shell, as
+``--signal=B:USR1@300`` does).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from parsph.io.checkpoint import list_checkpoints
+from parsph.run import resolve, run
+
+REPO = Path(__file__).resolve().parents[1]
+FAKE = REPO / "tests" / "fake_slurm"
+SCENE = "dam-break-dry"
+SETS = {"water.spacing": "0.04", "scene.t_end": "1.0"}
+
+
+def _mpiexec() -> str | None:
+    here = Path(sys.executable).parent / "mpiexec"
+    return str(here) if here.exists() else shutil.which("mpiexec")
+
+
+pytestmark = pytest.mark.skipif(_mpiexec() is None, reason="no mpiexec")
+
+
+def _env(tmp_path: Path, **extra: str) -> dict:
+    env = dict(os.environ)
+    for k in list(env):  # the job must not think it is already an MPI rank
+        if k.startswith(("PMI_", "OMPI_", "PMIX_", "SLURM_", "HYDI_", "MPI_")):
+            del env[k]
+    env.update(
+        PATH=f"{FAKE}{os.pathsep}{env.get('PATH', '')}",
+        FAKE_SLURM_DIR=str(tmp_path / "slurm"),
+        FAKE_MPIEXEC=_mpiexec(),
+        PARSPH=f"{sys.executable} -m parsph.cli",
+        PYTHONPATH=str(REPO),
+        **extra,
+    )
+    return env
+
+
+def _sbatch_option(script: Path, name: str) -> str | None:
+    m = re.search(rf"^#SBATCH --{name}=(\S+)", script.read_text(), re.M)
+    return m.group(1) if m else None
+
+
+def schedule(q: Path, cwd: Path, warn=None, timeout: float = 300) -> list[dict]:
+    """Run the queued jobs in order; ``warn(job, proc)`` may signal a running job."""
+    ran = []
+    while True:
+        queued = sorted((q / "queue").glob("*.json"), key=lambda p: int(p.stem))
+        if not queued:
+            return ran
+        job = json.loads(queued[0].read_text())
+        queued[0].unlink()
+        script = Path(job["script"])
+        array = job["array"] or _sbatch_option(script, "array") or ""
+        lo, _, hi = array.partition("-")
+        indexes = range(int(lo), int(hi or lo) + 1) if array else [None]
+        for i in indexes:
+            env = dict(job["env"])
+            env.update(
+                SLURM_JOB_ID=str(job["id"]),
+                SLURM_NTASKS=_sbatch_option(script, "ntasks") or "1",
+                SLURM_CPUS_PER_TASK="1",
+                SLURM_SUBMIT_DIR=str(cwd),
+            )
+            if i is not None:
+                env["SLURM_ARRAY_TASK_ID"] = str(i)
+            log = q / f"job-{job['id']}{'' if i is None else f'_{i}'}.log"
+            with open(log, "w") as fh:
+                p = subprocess.Popen(
+                    ["bash", str(script), *job["args"]],
+                    env=env,
+                    cwd=cwd,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                )
+                try:
+                    if warn is not None:
+                        warn(job, p)
+                    rc = p.wait(timeout)
+                finally:
+                    p.kill()
+            ran.append({**job, "rc": rc, "log": log.read_text(), "index": i})
+
+
+def _sets_args() -> str:
+    return " ".join(f"--set {k}={v}" for k, v in SETS.items())
+
+
+def test_chain_completes_across_two_jobs(tmp_path):
+    """chain.sbatch: job 1 gets the time-limit warning after its first checkpoint and
+    stops (checkpointed); its successor resumes and completes, cancelling the third
+    job it queued.  The result is bitwise the uninterrupted run's."""
+    out = tmp_path / "run"
+    env = _env(
+        tmp_path,
+        SCENE=SCENE,
+        OUT=str(out),
+        PARSPH_ARGS=f"{_sets_args()} --quiet --checkpoint-every-steps 20",
+    )
+    q = tmp_path / "slurm"
+    sub = subprocess.run(
+        [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert sub.stdout.startswith("Submitted batch job")
+
+    def warn(job, proc):
+        if job["env"].get("CHAIN_INDEX", "1") != "1":
+            return
+        deadline = time.monotonic() + 240
+        while not list_checkpoints(out) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGUSR1)  # what --signal=B:USR1@300 sends
+
+    ran = schedule(q, tmp_path, warn=warn)
+    logs = "\n".join(j["log"] for j in ran)
+    assert [j["rc"] for j in ran] == [0, 0], logs
+    first, second = ran
+    assert "SIGUSR1" in first["log"] and "status checkpointed" in first["log"], logs
+    assert second["dependency"] == f"afterany:{first['id']}"
+    assert second["env"]["CHAIN_INDEX"] == "2"
+    assert "status completed" in second["log"], logs
+    third = second["id"] + 1
+    assert (q / "cancelled").read_text().split() == [str(third)]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["segments"] == 2
+    assert summary["ranks"] == 2
+    # bitwise the same as one uninterrupted run
+    ref = run(resolve(SCENE, SETS), tmp_path / "ref", progress=False)
+    assert summary["metrics"] == ref["metrics"] and summary["steps"] == ref["steps"]
+    import h5py
+
+    last = sorted((out / "snapshots").glob("*.h5"))[-1].name
+    with (
+        h5py.File(out / "snapshots" / last) as a,
+        h5py.File(tmp_path / "ref/snapshots" / last) as b,
+    ):
+        for k in ("gid", "x", "v", "h", "V"):
+            assert np.array_equal(a["water"][k][()], b["water"][k][()]), k
+    # a chain resubmitted after completion does nothing
+    subprocess.run(
+        [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")], env=env, check=True
+    )
+    again = schedule(q, tmp_path)
+    assert len(again) == 1 and "already completed" in again[0]["log"]
+
+
+def test_run_and_scaling_scripts(tmp_path):
+    """run.sbatch runs a scene on 2 ranks; scaling.sbatch's array runs it on 1 and 2."""
+    env = _env(
+        tmp_path,
+        SCENE=SCENE,
+        OUT=str(tmp_path / "one"),
+        PARSPH_ARGS=f"{_sets_args()} --set scene.t_end=0.2 --quiet",
+    )
+    q = tmp_path / "slurm"
+    subprocess.run([str(FAKE / "sbatch"), str(REPO / "slurm" / "run.sbatch")], env=env, check=True)
+    env.update(OUT=str(tmp_path / "scaling"), RANKS="1 2")
+    subprocess.run(
+        [str(FAKE / "sbatch"), "--array=0-1", str(REPO / "slurm" / "scaling.sbatch")],
+        env=env,
+        check=True,
+    )
+    ran = schedule(q, tmp_path)
+    assert [j["rc"] for j in ran] == [0, 0, 0], "\n".join(j["log"] for j in ran)
+    one = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert one["status"] == "completed" and one["ranks"] == 2
+    s1 = json.loads((tmp_path / "scaling" / "n1" / "summary.json").read_text())
+    s2 = json.loads((tmp_path / "scaling" / "n2" / "summary.json").read_text())
+    assert (s1["ranks"], s2["ranks"]) == (1, 2)
+    assert s1["metrics"] == s2["metrics"] == one["metrics"]
