@@ -490,6 +490,49 @@ def test_walltime_stops_with_a_checkpoint(tmp_path):
     assert clock.elapsed() < 3.0 + 5.0
 
 
+# --------------------------------------------------------------------- write speed
+
+
+def _million(rank: int = 0, size: int = 1, n: int = 1_000_000) -> dict:
+    """This rank's share of 1e6 2D particles (8e5 water, 2e5 soil), as the benchmark."""
+    rng = np.random.default_rng(rank)
+    out = {}
+    for name, total, first in (("water", 4 * n // 5, 0), ("soil", n // 5, 4 * n // 5)):
+        lo, hi = total * rank // size, total * (rank + 1) // size
+        k = hi - lo
+        out[name] = {
+            "gid": np.arange(first + lo, first + hi, dtype=np.int64),
+            "x": rng.uniform(0, 100, (k, 2)),
+            "v": rng.normal(0, 1, (k, 2)),
+            "h": rng.uniform(0.1, 1, k),
+            "V": np.full(k, 0.01),
+        }
+    return out
+
+
+def _write_million(folder, seam, layers, writer="auto"):
+    return write_checkpoint(
+        folder,
+        seam=seam,
+        layers=layers,
+        simulation={"t": 1.0, "steps": 1},
+        run={},
+        scene={"text": ""},
+        writer=writer,
+    )
+
+
+def test_million_particle_checkpoint_within_5_s(tmp_path):
+    layers = _million()
+    info = _write_million(tmp_path, SerialSeam(), layers)
+    assert info.writer == "root" and info.nbytes > 56e6
+    assert info.seconds <= 5.0, f"{info.seconds:.2f} s ({info.mb_per_s:.0f} MB/s)"
+    ck = read_checkpoint(info.path)
+    for name in layers:
+        for k in layers[name]:
+            assert np.array_equal(ck.layers[name][k], layers[name][k])
+
+
 # --------------------------------------------------------------------- MPI
 
 
@@ -547,3 +590,31 @@ def test_mpi_stop_is_agreed_by_all_ranks(tmp_path_factory):
     assert steps == [25] * comm.size and s["status"] == "checkpointed"
     comm.Barrier()
     assert read_checkpoint(s["checkpoint"]).step == 25
+
+
+@pytest.mark.mpi(min_size=2)
+@pytest.mark.parametrize("writer", WRITERS)
+def test_mpi_million_particle_checkpoint(tmp_path_factory, writer):
+    """Each rank owns half of 1e6 particles (a real split, no replication): the file holds
+    rank 0's rows then rank 1's, every block verifies, and the write takes <= 5 s."""
+    from mpi4py import MPI
+
+    from parsph.parallel.seam import MpiSeam
+
+    comm = MPI.COMM_WORLD
+    seam = MpiSeam()
+    base = Path(comm.bcast(str(tmp_path_factory.mktemp("big")) if comm.rank == 0 else None))
+    layers = _million(comm.rank, comm.size)
+    info = _write_million(base, seam, layers, writer)
+    assert info.writer == writer
+    if comm.rank == 0:
+        assert info.seconds <= 5.0, f"{info.seconds:.2f} s ({info.mb_per_s:.0f} MB/s)"
+    parts = comm.gather(layers, root=0)
+    if comm.rank == 0:
+        ck = read_checkpoint(info.path)
+        assert ck.attrs["writer"] == writer and ck.attrs["ranks"] == comm.size
+        for name in layers:
+            for k in layers[name]:
+                whole = np.concatenate([p[name][k] for p in parts])
+                assert np.array_equal(ck.layers[name][k], whole), (name, k)
+    comm.Barrier()
