@@ -176,9 +176,17 @@ def load_checkpoint(target: Path, seam: Seam):
         raise CheckpointError(value)
     if value is None:
         return None
+    if seam.is_root and seam.size > 1:
+        seam.any(False)  # the other ranks' reads (below)
     if seam.is_root:
         return ck
-    return read_checkpoint(Path(value))
+    try:
+        ck, err = read_checkpoint(Path(value)), None
+    except CheckpointError as e:
+        ck, err = None, e
+    if seam.any(err is not None):  # every rank must have it, or none goes on
+        raise err or CheckpointError(f"{value}: another rank could not read it")
+    return ck
 
 
 def _layers_out(sim: Simulation) -> dict:

@@ -86,7 +86,8 @@ class WallClock:
         ``time.monotonic()`` at the job's start (default: now).
 
     The run stops when ``elapsed + margin_s + 2 * slowest step + 2 * slowest
-    checkpoint write`` reaches the limit.
+    checkpoint write`` reaches the limit (the first step, which compiles, is
+    left out of the slowest step).
     """
 
     def __init__(self, limit_s: float | None, margin_s: float = 0.0, start: float | None = None):
@@ -95,14 +96,18 @@ class WallClock:
         self.start = time.monotonic() if start is None else start
         self.step_s = 0.0
         self.write_s = 0.0
+        self._steps = 0
         self._last = time.monotonic()
 
     def elapsed(self) -> float:
         return time.monotonic() - self.start
 
     def step_done(self) -> None:
+        """Note the end of a step (the first one, with Numba compilation, is not counted)."""
         now = time.monotonic()
-        self.step_s = max(self.step_s, now - self._last)
+        if self._steps > 0:
+            self.step_s = max(self.step_s, now - self._last)
+        self._steps += 1
         self._last = now
 
     def wrote(self, seconds: float) -> None:

@@ -52,6 +52,22 @@ LAKE = (
 DAM = ("dam-break-dry", {"water.spacing": "0.04", "scene.t_end": "0.4", "output.every": "0.1"})
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One Numba thread (results do not depend on it, tests/test_determinism.py): on a
+    busy two-core machine, two-thread parallel regions of these tiny scenes stall."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(before)
+
+
+def _env() -> dict:
+    return dict(os.environ, PYTHONPATH=str(REPO), NUMBA_NUM_THREADS="1")
+
+
 def _run(case, out, seam=None, **kw) -> dict:
     name, sets = case
     return run(resolve(name, sets), out, seam=seam, progress=False, **kw)
@@ -366,7 +382,7 @@ KILL_WRITER = textwrap.dedent(
 
 def test_sigkill_during_write_keeps_previous_checkpoint(tmp_path):
     folder = tmp_path / "checkpoints"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = _env()
     p = subprocess.Popen(
         [sys.executable, "-c", KILL_WRITER, str(folder)], stdout=subprocess.PIPE, env=env
     )
@@ -417,7 +433,7 @@ def test_sigkill_mid_write_then_restart(tmp_path):
         """
     )
     name, sets = DAM
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = _env()
     args = [sys.executable, "-c", script, str(tmp_path / "cut"), name]
     p = subprocess.Popen(
         args + [f"{k}={v}" for k, v in sets.items()], stdout=subprocess.PIPE, env=env
@@ -451,7 +467,7 @@ def test_sigterm_mid_run_checkpoints_and_exits_zero(tmp_path):
         "run", "dam-break-dry", "--out", str(out), "--set", "water.spacing=0.04",
         "--set", "scene.t_end=1000", "--checkpoint-every-steps", "50",
     )  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = _env()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     try:
         deadline = time.monotonic() + 120

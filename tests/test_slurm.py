@@ -52,6 +52,7 @@ def _env(tmp_path: Path, **extra: str) -> dict:
         FAKE_MPIEXEC=_mpiexec(),
         PARSPH=f"{sys.executable} -m parsph.cli",
         PYTHONPATH=str(REPO),
+        NUMBA_NUM_THREADS="1",
         **extra,
     )
     return env
@@ -101,6 +102,17 @@ def schedule(q: Path, cwd: Path, warn=None, timeout: float = 300) -> list[dict]:
                 finally:
                     p.kill()
             ran.append({**job, "rc": rc, "log": log.read_text(), "index": i})
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One Numba thread for the in-process reference run (see tests/test_checkpoint.py)."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(before)
 
 
 def _sets_args() -> str:

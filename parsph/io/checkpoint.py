@@ -649,9 +649,14 @@ def find_good_checkpoint(target: Path, *, stream: TextIO | None = None) -> Check
     if target.is_file() or _NAME.match(target.name):
         if not target.exists():
             raise CheckpointError(f"checkpoint {target} does not exist")
-        candidates = [p for p in list_checkpoints(target.parent) if p.name <= target.name]
-        if target not in candidates:
-            candidates.append(target)
+        m = _NAME.match(target.name)
+        step = int(m.group(1)) if m else None
+        candidates = [
+            p
+            for p in list_checkpoints(target.parent)
+            if step is not None and int(_NAME.match(p.name).group(1)) < step
+        ]
+        candidates.append(target)
     else:
         candidates = list_checkpoints(target)
     if not candidates:
