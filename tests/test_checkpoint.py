@@ -259,6 +259,34 @@ def test_resume_from_cli_and_scene_mismatch(tmp_path, capsys):
     assert "different scene" in capsys.readouterr().err
 
 
+def test_every_builtin_scene_is_rebuilt_from_its_checkpoint_record():
+    """The stored TOML text, built-in name and overrides give back the same scene."""
+    import dataclasses
+
+    from parsph.io.checkpoint import Checkpoint
+    from parsph.run import scene_record
+    from parsph.scenes import registry
+
+    for name in registry():
+        r = resolve(name, {"scene.t_end": "0.5"})
+        ck = Checkpoint(Path("x"), {}, {}, {}, scene_record(r), {"t": 0.0, "step": 0})
+        back = resolve_checkpoint(ck)
+        assert back.builtin.name == name and back.overrides == r.overrides
+        assert dataclasses.replace(back.scene, source="") == dataclasses.replace(
+            r.scene, source=""
+        ), name
+
+
+def test_scene_file_restart(tmp_path):
+    """A TOML scene file (drivers/small_lake.toml: a gauge, snapshots every 1 s)."""
+    case = (str(REPO / "drivers" / "small_lake.toml"), {"scene.t_end": "1.5"})
+    full = _run(case, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=25, keep=0))
+    mid = list_checkpoints(tmp_path / "full")[0]
+    assert read_checkpoint(mid).scene["builtin"] == ""
+    again = _restart(mid, tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+
+
 # --------------------------------------------------------------------- verification and faults
 
 
