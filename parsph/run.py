@@ -14,6 +14,7 @@ Output folder layout (``--out DIR``, default ``runs/<scene>``)::
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -250,7 +251,7 @@ def run(
         A wall-time limit: the run stops the same way before it is reached.
     """
     from parsph.io import GaugeRecorder, VtkSeries, make_summary, write_summary
-    from parsph.io.checkpoint import FOLDER, write_checkpoint
+    from parsph.io.checkpoint import FOLDER, CheckpointError, write_checkpoint
     from parsph.io.snapshots import write_snapshot_h5
 
     seam = seam or SerialSeam()
@@ -380,7 +381,14 @@ def run(
             if policy.every_wall > 0:
                 due = seam.any(time.perf_counter() - wall_last_ck >= policy.every_wall) or due
             if sim.t < scene.t_end and (due or halt):
-                checkpoint()
+                try:
+                    checkpoint()
+                except CheckpointError as err:  # e.g. a full disk
+                    if root:
+                        print(f"parsph: warning: {err}", file=sys.stderr)
+                    if halt:
+                        status, message = "failed", f"stop requested, but {err}"
+                        break
             if halt and sim.t < scene.t_end:
                 status = "checkpointed"
                 why = (

@@ -287,6 +287,32 @@ def test_scene_file_restart(tmp_path):
     assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
 
 
+def _odd_scene():
+    """DAM whose monitoring state holds something a checkpoint cannot store."""
+    r = resolve(*DAM)
+    base = type(r.builtin)
+
+    class Odd(base):
+        def start(self, sim):
+            state = super().start(sim)
+            state["handle"] = object()
+            return state
+
+    r.builtin = Odd()
+    return r
+
+
+def test_unstorable_state_warns_and_a_stop_then_fails(tmp_path, capsys):
+    """A scene state a checkpoint cannot hold: periodic checkpoints are skipped with a
+    warning naming the entry (the run goes on); a stop that cannot checkpoint fails."""
+    r = _odd_scene()
+    s = run(r, tmp_path / "a", progress=False, checkpoints=CheckpointPolicy(every_steps=30))
+    assert s["status"] == "completed" and not list_checkpoints(tmp_path / "a")
+    assert "cannot store object at /scene_state/handle" in capsys.readouterr().err
+    s = run(r, tmp_path / "b", progress=False, stop=StopAfter(5))
+    assert s["status"] == "failed" and "cannot store object" in s["message"]
+
+
 # --------------------------------------------------------------------- verification and faults
 
 
@@ -662,3 +688,18 @@ def test_mpi_million_particle_checkpoint(tmp_path_factory, writer):
                 whole = np.concatenate([p[name][k] for p in parts])
                 assert np.array_equal(ck.layers[name][k], whole), (name, k)
     comm.Barrier()
+
+
+@pytest.mark.mpi(min_size=2)
+@pytest.mark.parametrize("writer", WRITERS)
+def test_mpi_failed_checkpoint_does_not_hang(tmp_path_factory, writer):
+    """A checkpoint that cannot be written fails on every rank alike: no rank hangs."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    base = Path(comm.bcast(str(tmp_path_factory.mktemp("odd")) if comm.rank == 0 else None))
+    policy = CheckpointPolicy(every_steps=30, writer=writer)
+    s = run(_odd_scene(), base / "a", seam=_mpi_seam(), progress=False, checkpoints=policy)
+    assert s["status"] == "completed" and not list_checkpoints(base / "a")
+    s = run(_odd_scene(), base / "b", seam=_mpi_seam(), progress=False, stop=StopAfter(5))
+    assert comm.allgather(s["status"]) == ["failed"] * comm.size

@@ -362,47 +362,64 @@ def write_checkpoint(
     kind = choose_writer(seam, writer)
     step = int(simulation["steps"])
     final = folder / checkpoint_name(step)
-    # validate and checksum the trees on rank 0; every rank gets the same nodes
+    # validate and checksum the trees on rank 0; with mpio every rank gets the same nodes
+    # and header (collective metadata must be identical on all ranks)
+    trees, tmp, problem = None, None, None
+    created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     if seam.is_root:
-        trees = {
-            "simulation": flatten_tree(simulation),
-            "run": flatten_tree(run),
-            "scene": flatten_tree(scene),
-        }
-        folder.mkdir(parents=True, exist_ok=True)
-        tmp = folder / f".{final.name}.tmp-{os.getpid()}"
-        for stale in folder.glob(".ckpt_*.tmp-*"):
-            stale.unlink(missing_ok=True)  # left by a writer that was killed
-    else:
-        trees, tmp = None, None
-    if kind == "mpio":
-        trees, tmp = seam.bcast((trees, tmp))
+        try:
+            trees = {
+                "simulation": flatten_tree(simulation),
+                "run": flatten_tree(run),
+                "scene": flatten_tree(scene),
+            }
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{final.name}.tmp-{os.getpid()}"
+            for stale in folder.glob(".ckpt_*.tmp-*"):
+                stale.unlink(missing_ok=True)  # left by a writer that was killed
+        except (CheckpointError, OSError) as err:
+            problem = str(err)
+    if seam.size > 1:
+        problem, tmp, created, shared = seam.bcast(
+            (problem, tmp, created, trees if kind == "mpio" else None)
+        )
+        trees = shared if kind == "mpio" else trees
+    if problem is not None:
+        raise CheckpointError(problem)
     plan = _particle_plan(seam, layers)
     attrs = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "code_version": _code_version(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "created": created,
         "writer": kind,
         "ranks": int(seam.size),
         "t": float(simulation["t"]),
         "step": step,
     }
-    if kind == "mpio":
-        _write_mpio(tmp, seam, plan, trees, attrs)
-    else:
-        _write_root(tmp, seam, plan, trees, attrs)
     nbytes = 0
-    if seam.is_root:
-        _fsync_path(tmp)
-        os.replace(tmp, final)
-        _fsync_path(folder)
-        nbytes = final.stat().st_size
-        if keep > 0:
-            for old in list_checkpoints(folder)[:-keep]:
-                old.unlink(missing_ok=True)
-    if seam.size > 1:
-        seam.bcast(None)  # nobody goes on before the file is in place
+    try:
+        if kind == "mpio":
+            _write_mpio(tmp, seam, plan, trees, attrs)
+        else:
+            _write_root(tmp, seam, plan, trees, attrs)
+        if seam.is_root:
+            _fsync_path(tmp)
+            os.replace(tmp, final)
+            _fsync_path(folder)
+            nbytes = final.stat().st_size
+            if keep > 0:
+                for old in list_checkpoints(folder)[:-keep]:
+                    old.unlink(missing_ok=True)
+    except OSError as err:  # e.g. a full disk: every rank hears of it, none hangs
+        problem = f"checkpoint {final} not written: {err}"
+        if seam.is_root and tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+    if seam.size > 1:  # nobody goes on before the file is in place
+        problems = [p for p in seam.allgather(problem) if p is not None]
+        problem = problems[0] if problems else None
+    if problem is not None:
+        raise CheckpointError(problem)
     return WriteInfo(final, kind, nbytes, time.perf_counter() - t0)
 
 
