@@ -128,6 +128,7 @@ def test_tree_round_trip_keeps_types(tmp_path):
         "flag": True,
         "none": None,
         "name": "lac d'été",
+        "empty": "",
         "inf": float("inf"),
         "nested": {"a": [1, 2.5, (3, None)], "empty": {}, "arr": np.arange(6.0).reshape(2, 3)},
         "np": np.float64(1.0 / 3.0),
@@ -140,14 +141,14 @@ def test_tree_round_trip_keeps_types(tmp_path):
         layers={"water": {"gid": np.arange(3), "h": np.ones(3)}},
         simulation={"t": 0.5, "steps": 3, "extra": tree},
         run={"x": []},
-        scene={"text": ""},
+        scene={"text": "[scene]\nname = 'x'\n"},
     )
     ck = read_checkpoint(info.path)
     back = ck.simulation["extra"]
     assert back.keys() == tree.keys()
     assert back["nested"]["a"] == [1, 2.5, (3, None)]
     assert isinstance(back["nested"]["a"][2], tuple) and back["nested"]["empty"] == {}
-    for k in ("steps", "t", "flag", "none", "name", "inf"):
+    for k in ("steps", "t", "flag", "none", "name", "empty", "inf"):
         assert back[k] == tree[k] and type(back[k]) is type(tree[k])
     assert type(back["np"]) is np.float64 and back["np"] == tree["np"]
     for k in ("ints", "mask"):
@@ -158,11 +159,18 @@ def test_tree_round_trip_keeps_types(tmp_path):
         assert h5.attrs["format"] == "parsph-checkpoint" and h5.attrs["format_version"] == 1
         assert h5["particles/water/h"].attrs["units"] == "m"
         assert h5["simulation/t"].attrs["units"] == "s"
+        assert h5["scene/text"][()] == b"[scene]\nname = 'x'\n"  # readable with h5dump
 
 
 @pytest.mark.parametrize(
     "bad, where",
-    [({"s": {1, 2}}, "set at /s"), ({"o": object()}, "object at /o"), ({1: 2.0}, "key 1")],
+    [
+        ({"s": {1, 2}}, "set at /s"),
+        ({"o": object()}, "object at /o"),
+        ({1: 2.0}, "key 1"),
+        ({"a": "x\x00y"}, "NUL"),
+        ({"a": np.array(["u"])}, "dtype <U1"),
+    ],
 )
 def test_tree_refuses_what_it_cannot_store(bad, where):
     with pytest.raises(CheckpointError, match=where):

@@ -20,7 +20,8 @@ One file per checkpoint, ``<run>/checkpoints/ckpt_<step>.h5``::
 A tree (``/simulation``, ``/run``, ``/scene``) is stored generically: a dict is
 a group (its key order in attr ``keys``), a list or tuple a group of members
 ``0, 1, ...``, and each leaf (numpy array or scalar, float, int, bool, str,
-None) a dataset with attrs ``kind`` and ``sha256`` (of its bytes).  Anything
+None) a dataset with attrs ``kind`` and ``sha256`` (of its bytes; strings are
+fixed-length HDF5 strings, so ``h5dump`` shows the scene text).  Anything
 else is refused with :class:`CheckpointError` naming the path.
 
 Writers: with h5py built against MPI (``h5py.get_config().mpi``) and more than
@@ -209,7 +210,9 @@ def _leaf(obj: Any, path: str) -> tuple[str, Any]:
     if isinstance(obj, (float, np.floating)):
         return ("npfloat" if isinstance(obj, np.floating) else "float"), np.float64(obj)
     if isinstance(obj, str):
-        return "str", np.frombuffer(obj.encode("utf-8"), np.uint8)
+        if "\x00" in obj:
+            raise CheckpointError(f"checkpoint: the string at {path} holds a NUL character")
+        return "str", np.bytes_(obj.encode("utf-8"))  # a fixed-length HDF5 string
     if isinstance(obj, np.ndarray):
         if obj.dtype.kind not in "biuf":
             raise CheckpointError(
@@ -221,6 +224,11 @@ def _leaf(obj: Any, path: str) -> tuple[str, Any]:
         f"checkpoint: cannot store {type(obj).__name__} at {path} (a checkpoint holds "
         "dicts with str keys, lists, tuples, numpy arrays, floats, ints, bools, str and None)"
     )
+
+
+def _leaf_bytes(kind: str, arr: np.ndarray) -> bytes | memoryview:
+    """The bytes a leaf's checksum covers: the UTF-8 text of a string, else the array's."""
+    return bytes(arr[()]) if kind == "str" else _array_bytes(arr)
 
 
 def _check_key(key: Any, path: str) -> str:
@@ -247,7 +255,7 @@ def flatten_tree(obj: Any, path: str = "") -> list[tuple[str, str, Any, str]]:
     else:
         kind, value = _leaf(obj, path)
         arr = np.asarray(value)
-        out.append((path, kind, arr, _sha(_array_bytes(arr))))
+        out.append((path, kind, arr, _sha(_leaf_bytes(kind, arr))))
     return out
 
 
@@ -288,7 +296,7 @@ def _read_tree(node, path: str) -> Any:
         raise CheckpointError(f"group {path} has no known kind ({kind!r})")
     arr = node[()] if node.shape == () else node[...]
     arr = np.asarray(arr)
-    if _sha(_array_bytes(arr)) != _attr_str(node.attrs.get("sha256", "")):
+    if _sha(_leaf_bytes(kind, arr)) != _attr_str(node.attrs.get("sha256", "")):
         raise CheckpointError(f"checksum mismatch in {path}")
     if kind == "none":
         return None
@@ -303,7 +311,7 @@ def _read_tree(node, path: str) -> Any:
     if kind == "npfloat":
         return np.float64(arr)
     if kind == "str":
-        return arr.tobytes().decode("utf-8")
+        return bytes(arr[()]).decode("utf-8")
     if kind == "ndarray":
         return arr
     raise CheckpointError(f"dataset {path} has no known kind ({kind!r})")
