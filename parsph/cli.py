@@ -193,11 +193,20 @@ def _run(args) -> int:
             file=sys.stderr,
         )
     if restart is not None and seam.is_root:
+        from parsph import __version__
+
         print(
             f"parsph: restarting from {restart.path} (t = {restart.t:.6g} s, step "
             f"{restart.step}, written on {restart.attrs['ranks']} rank(s))",
             file=sys.stderr,
         )
+        if restart.attrs.get("code_version") != __version__:
+            print(
+                f"parsph: warning: the checkpoint was written by parsph "
+                f"{restart.attrs.get('code_version')}, this is {__version__}: the run "
+                "continues, but not necessarily bit for bit",
+                file=sys.stderr,
+            )
     try:
         summary = run(
             resolved,
