@@ -135,10 +135,7 @@ class Simulation:
             )
             self.layers = {"water": water_layer, **self.layers}
         # every rank seeded every particle (same gids everywhere); keep this rank's share
-        gauges = np.array([g.position for g in scene.gauges], float).reshape(-1, self.dim)
-        self.seam.distribute(
-            self.layers, self.extent, gauges, scene.params.get("centre_line") or None
-        )
+        self._distribute()
         self.water = self.layers.get("water")
         self.soil = self.layers.get("soil")
         self.coupled = self.water is not None and self.soil is not None
@@ -160,6 +157,14 @@ class Simulation:
         self._dt_local = math.inf
         self._pending = None  # first error noted on this rank, raised collectively
         self.operators = self._assemble()
+
+    def _distribute(self) -> None:
+        """Keep this rank's share of the particles every rank holds (strips; no-op serial)."""
+        scene = self.scene
+        gauges = np.array([g.position for g in scene.gauges], float).reshape(-1, self.dim)
+        self.seam.distribute(
+            self.layers, self.extent, gauges, scene.params.get("centre_line") or None
+        )
 
     # ------------------------------------------------------------------ assembly
     def _open_boundaries(self, scene: Scene, base_dir) -> dict[str, OpenBoundaries]:
@@ -646,3 +651,42 @@ class Simulation:
         self.seam = self.seam.globalise(self.layers)
         self.water = self.layers.get("water")
         self.soil = self.layers.get("soil")
+
+    # ------------------------------------------------------------------ checkpoints
+    #: Attributes that, with the layers' particle arrays, determine every later step.
+    CHECKPOINT_ATTRS = ("t", "steps", "dt", "dt_min", "dt_cfl_first", "volume0")
+
+    def checkpoint_parts(self) -> dict:
+        """Components with a state of their own (``checkpoint_state(seam)`` and
+        ``restore_state(state, seam)`` methods), by name: the open boundaries."""
+        return {f"open_{name}": ob for name, ob in self.open.items()}
+
+    def checkpoint_state(self) -> dict:
+        """Everything besides the particles that the next steps depend on (a tree of
+        floats, ints, None, dicts and arrays; see :mod:`parsph.io.checkpoint`)."""
+        state = {k: getattr(self, k) for k in self.CHECKPOINT_ATTRS}
+        state["volume0"] = dict(self.volume0)
+        for name, part in self.checkpoint_parts().items():
+            state[name] = part.checkpoint_state(self.seam)
+        return state
+
+    def restore_state(self, state: dict, layers: dict[str, dict[str, np.ndarray]]) -> None:
+        """Continue from a checkpoint: the owned particles ``layers`` (name -> arrays)
+        and :meth:`checkpoint_state` output ``state``."""
+        if set(layers) != set(self.layers):
+            raise ValueError(
+                f"checkpoint has layers {sorted(layers)}, the scene has {sorted(self.layers)}"
+            )
+        for name, arrays in layers.items():
+            lay = self.layers[name]
+            if set(arrays) != set(lay.arrays()):
+                raise ValueError(f"checkpoint arrays of {name}: {sorted(arrays)}")
+            for key, a in arrays.items():
+                setattr(lay, key, np.ascontiguousarray(a, dtype=getattr(lay, key).dtype))
+        self._distribute()  # every rank read every particle: keep this rank's share
+        for k in self.CHECKPOINT_ATTRS:
+            setattr(self, k, state[k])
+        self.steps = int(self.steps)
+        self.volume0 = {k: float(v) for k, v in state["volume0"].items()}
+        for name, part in self.checkpoint_parts().items():
+            part.restore_state(state[name], self.seam)
