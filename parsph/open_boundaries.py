@@ -410,6 +410,12 @@ class OpenBoundaries:
             inf.rows_made = int(st["rows_made"])
             inf.h_in, inf.u_in = float(st["h_in"]), float(st["u_in"])
 
+    def replicate(self, seam) -> None:
+        """Every rank gets the removed and created volumes of all ranks (before the run
+        continues replicated, e.g. for the end-of-run metrics)."""
+        self._out_parts = [np.concatenate(seam.allgather(self.removed()))]
+        self._in_parts = [np.concatenate(seam.allgather(self.created()))]
+
     def removed(self) -> np.ndarray:
         """Volumes of the particles this rank removed through open lines so far."""
         return np.concatenate(self._out_parts) if self._out_parts else np.zeros(0)

@@ -648,6 +648,9 @@ class Simulation:
     def globalise(self) -> None:
         """Every rank gets all particles, sorted by gid, and runs serially from then on
         (end-of-run metrics and plots see exactly the serial run's arrays)."""
+        if self.seam.decomposed:
+            for ob in self.open.values():
+                ob.replicate(self.seam)
         self.seam = self.seam.globalise(self.layers)
         self.water = self.layers.get("water")
         self.soil = self.layers.get("soil")

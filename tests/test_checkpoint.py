@@ -49,6 +49,8 @@ LAKE = (
         "params.t_end": "0.5",
     },
 )
+# a 5 % pulse leaving through an open end (particles removed, volume budget counted)
+PULSE = ("reflection-1d", {"params.spacing": "0.1", "params.compare": "false"})
 DAM = ("dam-break-dry", {"water.spacing": "0.04", "scene.t_end": "0.4", "output.every": "0.1"})
 
 
@@ -235,6 +237,23 @@ def test_interrupted_run_restarts_bitwise(tmp_path):
                 for lay in a:
                     for k in a[lay]:
                         assert np.array_equal(a[lay][k][()], b[lay][k][()]), (n, lay, k)
+
+
+def _after_outflow(folder: Path) -> Path:
+    """The first checkpoint written after particles left through the open end."""
+    for path in list_checkpoints(folder):
+        if len(read_checkpoint(path).simulation["open_water"]["removed"]):
+            return path
+    raise AssertionError("no particle left before the last checkpoint")
+
+
+def test_restart_equivalence_open_boundary(tmp_path):
+    """1 -> 1 rank through an open end: restarted after particles left, the run and its
+    volume budget continue bitwise."""
+    full = _run(PULSE, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=150, keep=0))
+    assert full["metrics"]["volume_out"] > 0.2  # the pulse's excess volume has left
+    again = _restart(_after_outflow(tmp_path / "full"), tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
 
 
 def test_restart_until_extends_the_run(tmp_path):
@@ -615,9 +634,9 @@ def test_million_particle_checkpoint_within_5_s(tmp_path):
 
 
 def _mpi_seam():
-    from parsph.parallel.seam import MpiSeam, ReplicatedSeam
+    from parsph.parallel.strips import StripSeam
 
-    return ReplicatedSeam(MpiSeam())
+    return StripSeam()
 
 
 WRITERS = ["root", pytest.param("mpio", marks=pytest.mark.skipif(
@@ -626,8 +645,34 @@ WRITERS = ["root", pytest.param("mpio", marks=pytest.mark.skipif(
 
 @pytest.mark.mpi(min_size=2)
 @pytest.mark.parametrize("writer", WRITERS)
+def test_mpi_restart_equivalence_open_boundary(tmp_path_factory, writer):
+    """2 -> 2 and 2 -> 1 ranks on strips through an open end, restarted after particles
+    left: bitwise equal to the 2-rank run."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    seam = _mpi_seam()
+    base = Path(comm.bcast(str(tmp_path_factory.mktemp("mpi")) if comm.rank == 0 else None))
+    policy = CheckpointPolicy(every_steps=150, keep=0, writer=writer)
+    full = _run(PULSE, base / "full", seam=seam, checkpoints=policy)
+    late = comm.bcast(str(_after_outflow(base / "full")) if comm.rank == 0 else None)
+    two = _restart(Path(late), base / "two", seam=seam, checkpoints=policy)
+    comm.Barrier()
+    if comm.rank == 0:
+        assert full["metrics"]["volume_out"] > 0.2
+        serial = _run(PULSE, base / "serial")  # the strips give the serial run's bits
+        assert_same_run(base / "full", base / "serial", full, serial)
+        assert_same_run(base / "full", base / "two", full, two)
+        one = _restart(Path(late), base / "one")  # 2 -> 1
+        assert_same_run(base / "full", base / "one", full, one)
+    comm.Barrier()
+
+
+@pytest.mark.mpi(min_size=2)
+@pytest.mark.parametrize("writer", WRITERS)
 def test_mpi_restart_equivalence(tmp_path_factory, writer):
-    """2 -> 2 and 2 -> 1 ranks (and 1 -> 2), two layers: bitwise equal to the 2-rank run."""
+    """2 -> 2 and 2 -> 1 ranks (and 1 -> 2) on strips, two layers: bitwise equal to the
+    2-rank run."""
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD

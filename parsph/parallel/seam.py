@@ -12,6 +12,8 @@ class Seam:
 
     rank: int = 0
     size: int = 1
+    #: True when ranks own disjoint shares of the particles (the strips)
+    decomposed: bool = False
 
     def min(self, value: float) -> float:
         """Global minimum of a scalar."""
@@ -233,9 +235,9 @@ class ReplicatedSeam(SerialSeam):
     """Several ranks, no domain decomposition yet: every rank runs the whole scene.
 
     Each rank holds all particles and computes the same numbers (the solver is
-    deterministic), so reductions are local; only rank 0 writes.  This is what
-    ``mpiexec -n N parsph run`` does until the strip decomposition lands: the
-    same results as one rank, with no speed-up.
+    deterministic), so reductions are local; only rank 0 writes.  A strip run
+    switches to it at its end (:meth:`Seam.globalise`), so that metrics and plots
+    see exactly the serial arrays.
     """
 
     def __init__(self, inner: MpiSeam):

@@ -130,6 +130,8 @@ class StripSeam(MpiSeam):
     migration and re-cuts, for benchmarks.
     """
 
+    decomposed = True
+
     def __init__(self, comm=None, imbalance: float = 0.10, cuts=None):
         super().__init__(comm)
         self.imbalance = imbalance
