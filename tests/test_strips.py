@@ -62,11 +62,12 @@ def test_centre_line_abscissa_is_the_arc_length_of_the_nearest_point():
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 Numba threads")
-def test_bouchut_lake_independent_of_thread_count():
-    """The second level of parallelism: 1 and 2 Numba threads, both layers, bitwise."""
-    sets = CASES["bouchut-lake"]
-    a = final_state("bouchut-lake", sets, threads=1)
-    b = final_state("bouchut-lake", sets, threads=2)
+@pytest.mark.parametrize("name", ["bouchut-lake", "thacker", "river-bend"])
+def test_independent_of_thread_count(name):
+    """The second level of parallelism: 1 and 2 Numba threads, bitwise (1D two layers,
+    2D water, 2D two layers)."""
+    a = final_state(name, CASES[name], threads=1)
+    b = final_state(name, CASES[name], threads=2)
     assert differences(a, b) == []
 
 
