@@ -3,8 +3,9 @@
 One time step (explicit midpoint rule, second order), read top to bottom in
 :meth:`Simulation.step`:
 
-1. Rates at the start state: :meth:`Simulation.rates` (ghosts, neighbours,
-   cross-layer interpolation, gradient correction, layer rates, drag).
+1. Rates at the start state: :meth:`Simulation.rates` (remote ghosts from the
+   neighbouring strips, open-line and wall ghosts, neighbours, cross-layer
+   interpolation, gradient correction, layer rates, drag).
 2. ``dt`` = CFL limit from the wave speeds of that evaluation, one global
    value through the seam.
 3. Half step; basal friction of the soil over the half step (implicit); walls
@@ -13,7 +14,9 @@ One time step (explicit midpoint rule, second order), read top to bottom in
 5. Full step from the start state with the half-state rates; basal friction
    over the full step; walls reflect.
 6. Semi-implicit bed friction of the water (Manning), if the scene has it.
-7. Checks: finite values, positive depths, no step collapse.
+7. Checks (collective): finite values, positive depths, no step collapse.
+8. Open boundaries remove the particles that left and create inflow rows;
+   particles that crossed a strip cut change owner.
 
 Only the operators a scene needs are assembled: a water-only scene has no
 soil arrays and runs no coupling kernel, a dry landslide runs no water
