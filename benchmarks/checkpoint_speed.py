@@ -45,7 +45,12 @@ from pathlib import Path
 
 import numpy as np
 
-from parsph.io.checkpoint import mpio_available, read_checkpoint, write_checkpoint
+from parsph.io.checkpoint import (
+    mpio_available,
+    read_checkpoint,
+    synthetic_layers,
+    write_checkpoint,
+)
 from parsph.parallel import make_seam
 
 COLUMNS = [
@@ -62,23 +67,6 @@ COLUMNS = [
 ]
 
 
-def _layers(n: int, rank: int, size: int, rng) -> dict:
-    """This rank's share of ``n`` particles: 80 % water, 20 % soil, 2D."""
-    out = {}
-    for name, frac, first in (("water", 0.8, 0), ("soil", 0.2, int(0.8 * n))):
-        total = int(round(frac * n))
-        lo, hi = total * rank // size, total * (rank + 1) // size
-        k = hi - lo
-        out[name] = {
-            "gid": np.arange(first + lo, first + hi, dtype=np.int64),
-            "x": rng.uniform(0.0, 100.0, (k, 2)),
-            "v": rng.normal(0.0, 1.0, (k, 2)),
-            "h": rng.uniform(0.1, 1.0, k),
-            "V": np.full(k, 0.01),
-        }
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--particles", type=float, default=1e6)
@@ -88,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     seam = make_seam()
     n = int(args.particles)
-    layers = _layers(n, seam.rank, seam.size, np.random.default_rng(seam.rank))
+    layers = synthetic_layers(n, seam.rank, seam.size)
     writers = ["root"] + (["mpio"] if seam.size > 1 and mpio_available() else [])
     base = None
     if seam.is_root:

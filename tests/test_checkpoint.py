@@ -31,6 +31,7 @@ from parsph.io.checkpoint import (
     list_checkpoints,
     mpio_available,
     read_checkpoint,
+    synthetic_layers,
     write_checkpoint,
 )
 from parsph.parallel import SerialSeam
@@ -592,19 +593,7 @@ def test_walltime_stops_with_a_checkpoint(tmp_path):
 
 def _million(rank: int = 0, size: int = 1, n: int = 1_000_000) -> dict:
     """This rank's share of 1e6 2D particles (8e5 water, 2e5 soil), as the benchmark."""
-    rng = np.random.default_rng(rank)
-    out = {}
-    for name, total, first in (("water", 4 * n // 5, 0), ("soil", n // 5, 4 * n // 5)):
-        lo, hi = total * rank // size, total * (rank + 1) // size
-        k = hi - lo
-        out[name] = {
-            "gid": np.arange(first + lo, first + hi, dtype=np.int64),
-            "x": rng.uniform(0, 100, (k, 2)),
-            "v": rng.normal(0, 1, (k, 2)),
-            "h": rng.uniform(0.1, 1, k),
-            "V": np.full(k, 0.01),
-        }
-    return out
+    return synthetic_layers(n, rank, size)
 
 
 def _write_million(folder, seam, layers, writer="auto"):

@@ -188,6 +188,24 @@ def choose_writer(seam, writer: str = "auto") -> str:
 # ---------------------------------------------------------------------------
 
 
+def synthetic_layers(n: int, rank: int = 0, size: int = 1) -> dict:
+    """This rank's share of ``n`` synthetic 2D particles (80 % water, 20 % soil) with
+    random states, for the write-speed benchmark and tests (not a physical state)."""
+    rng = np.random.default_rng(rank)
+    out = {}
+    for name, total, first in (("water", 4 * n // 5, 0), ("soil", n // 5, 4 * n // 5)):
+        lo, hi = total * rank // size, total * (rank + 1) // size
+        k = hi - lo
+        out[name] = {
+            "gid": np.arange(first + lo, first + hi, dtype=np.int64),
+            "x": rng.uniform(0.0, 100.0, (k, 2)),
+            "v": rng.normal(0.0, 1.0, (k, 2)),
+            "h": rng.uniform(0.1, 1.0, k),
+            "V": np.full(k, 0.01),
+        }
+    return out
+
+
 def _sha(data: bytes | memoryview) -> str:
     return hashlib.sha256(data).hexdigest()
 
