@@ -30,21 +30,40 @@ boundary state (:func:`riemann_state`) is
   tangential velocity unchanged.
 
 Depths are integrated by continuity (:mod:`parsph.physics.water`), so the
-boundary state is imposed through ghost (buffer) particles, as Vacondio et
-al.'s buffer zones: particle i of the active zone gets a mirror image
-:math:`x_g = x_i - 2 d_i n` across its nearest segment carrying the boundary
-state :math:`(\\eta_b, v_b)` of its foot point, with the mirrored area
-:math:`V_g / h_g = V_i / h_i` and :math:`h_g = \\max(h_b, h_i / 2)`.  The star
-state is fitted one kernel support inside the line (``STAR_DEPTH``) and
-extrapolated to it, so that it comes from the interior flow and not from the
-last particles, whose state the boundary itself sets (a fit on the last
-particles, or ghosts holding the odd extension :math:`2 f_b - f_i`, feed the
-boundary back on itself and reflect almost fully; measured in the CHANGELOG).
-Particles with a ghost have a complete kernel: the free-edge term of
-:func:`parsph.physics.water.edge_drop` is switched off for them
-(:attr:`OpenBoundaries.active`).  Still water at the line's level gives
-ghosts at that level exactly.  The ``outflow`` treatment (for a layer
-without a still-water state, e.g. soil) always keeps the star state.
+boundary state is imposed through buffer particles, as Vacondio et al.'s
+buffer zones: the layer's seeding lattice continued beyond the lines
+(:class:`OpenNetwork`), the points within one pair reach of the network,
+each carrying the boundary state :math:`(\\eta_b, v_b)` of its foot point,
+area :math:`\\Delta x^d` and :math:`h = \\eta_b - Z`.  Fluid and buffer
+together form the seeding lattice, so still water at the line's level sees a
+complete, regular kernel and stays at rest.  The star state is the linear
+MLS fit centred on the foot point itself (``STAR_DEPTH = 0``) over a fitting
+length of half the reach (``STAR_LENGTH``); measured on the 1D pulse
+(dx = 0.05 m) and the 45 deg line (dx = 0.15 m), a fit centred 0.25 / 0.5 / 1
+reach inside and extrapolated to the line reflects 0.0022 / 0.0034 / 0.0075
+and 0.034 / 0.055 / 0.19, against 0.0020 and 0.028 on the line (CHANGELOG).
+
+*Missing kernel.*  Where particles have left, a gap of up to about one
+spacing opens between the last particles and the buffer, and a particle i
+there has a kernel deficit :math:`D_i = \\sum_j A_j \\nabla_i W_{ij} \\ne 0`
+(:func:`parsph.physics.water.water_rates`).  The missing part of its kernel
+lies beyond the boundary, so it carries the boundary state at i's foot
+point: :math:`\\int_{miss} (f_b - f_i)\\nabla W = -(f_b - f_i) D_i`, which adds
+
+.. math::
+
+    a_i \\mathrel{-}= g\\,(\\eta_i - \\eta_{b,i})\\,D_i, \\qquad
+    \\frac{d\\ln h_i}{dt} \\mathrel{+}= (v_{b,i} - v_i)\\cdot D_i
+
+for every particle within one reach of the network (:attr:`OpenBoundaries.active`,
+:attr:`OpenBoundaries.eta_b`, :attr:`OpenBoundaries.v_b`), the open-line
+counterpart of the free-edge term (:func:`parsph.physics.water.edge_drop`,
+which drops the surface to the bed instead).  Without it the two self terms
+:math:`g\\,\\delta\\eta_i D_i` and :math:`h_i\\,\\delta v_i\\cdot D_i` of the
+difference forms feed each other (growth rate :math:`\\sim c|D_i|`): a 2D
+open line went unstable within 3 s at dx = 0.1-0.15 m.  The ``outflow``
+treatment (for a layer without a still-water state, e.g. soil) always keeps
+the star state.
 
 Particles that cross an open line are removed after the step and their volume
 is added to :attr:`OpenBoundaries.volume_out`; particles created by an inflow
@@ -80,9 +99,9 @@ from parsph.boundaries import GHOST_STRIDE
 from parsph.kernels import SUPPORT, w
 from parsph.neighbours import build_cells, neighbour_list
 
-STAR_DEPTH = 1.0  # centre of the star-state fit, in units of the reach inside the line
+STAR_DEPTH = 0.0  # centre of the star-state fit, in units of the reach inside the line
+INNER_DEPTH = 1.0  # the same for supercritical outflow and for the inflows' interior state
 STAR_LENGTH = 0.5  # fitting length of the star-state fit, in units of the reach
-EXIT_MARGIN = 0.0  # exit margin, fraction of the spacing (0.25 tried: 1D pulse reflects 0.10)
 OPEN_CODE = np.int64(1) << np.int64(14)  # open ghost gid = gid + (k + 1) * OPEN_CODE * stride
 INFLOW_GID_BASE = np.int64(1) << np.int64(34)  # first gid of particles created by inflows
 INFLOW_GID_SPAN = np.int64(1) << np.int64(30)  # gids reserved per inflow line
@@ -244,38 +263,47 @@ class Polyline:
         if x.shape[1] == 1:
             d = (x[:, 0] - self.p0[0, 0]) * self.n[0, 0]
             return np.zeros(len(x), np.int64), d, np.ones(len(x), bool)
-        return nearest_segment(np.ascontiguousarray(x), self.p0, self.t, self.n, self.length, reach)
+        k, s, d, _ = nearest_point(np.ascontiguousarray(x), self.p0, self.t, self.n, self.length)
+        return k, d, (s > -reach) & (s < self.length[k] + reach)
 
 
 @nb.njit(cache=True, parallel=True)
-def nearest_segment(x, p0, t, n, length, reach):
-    """For each 2D point: nearest segment k (ties to the lower index), signed normal
-    distance to k's line (positive on the fluid side) and whether its projection
-    lies within ``reach`` of the segment's extent."""
-    m = x.shape[0]
+def nearest_point(x, p0, t, n, length):
+    """For each point (1D or 2D): nearest segment k over all segments (clamped
+    distance, ties to the lower index), the projection ``s`` along it, the signed
+    distance ``d`` to its line (positive on the fluid side) and the distance
+    ``dist`` to its nearest point.  In 1D a segment is a point (``length`` 0)."""
+    m, dim = x.shape
     k_out = np.zeros(m, np.int64)
+    s_out = np.zeros(m)
     d_out = np.zeros(m)
-    along = np.zeros(m, np.bool_)
+    dist_out = np.zeros(m)
     for i in nb.prange(m):
         best = np.inf
         kb = 0
         for k in range(p0.shape[0]):
-            r0 = x[i, 0] - p0[k, 0]
-            r1 = x[i, 1] - p0[k, 1]
-            s = min(max(r0 * t[k, 0] + r1 * t[k, 1], 0.0), length[k])
-            e0 = r0 - s * t[k, 0]
-            e1 = r1 - s * t[k, 1]
-            dist2 = e0 * e0 + e1 * e1
+            if dim == 1:
+                dist2 = (x[i, 0] - p0[k, 0]) ** 2
+            else:
+                r0 = x[i, 0] - p0[k, 0]
+                r1 = x[i, 1] - p0[k, 1]
+                s = min(max(r0 * t[k, 0] + r1 * t[k, 1], 0.0), length[k])
+                e0 = r0 - s * t[k, 0]
+                e1 = r1 - s * t[k, 1]
+                dist2 = e0 * e0 + e1 * e1
             if dist2 < best:
                 best = dist2
                 kb = k
-        r0 = x[i, 0] - p0[kb, 0]
-        r1 = x[i, 1] - p0[kb, 1]
-        s = r0 * t[kb, 0] + r1 * t[kb, 1]
         k_out[i] = kb
-        d_out[i] = r0 * n[kb, 0] + r1 * n[kb, 1]
-        along[i] = (s > -reach) and (s < length[kb] + reach)
-    return k_out, d_out, along
+        dist_out[i] = math.sqrt(best)
+        if dim == 1:
+            d_out[i] = (x[i, 0] - p0[kb, 0]) * n[kb, 0]
+        else:
+            r0 = x[i, 0] - p0[kb, 0]
+            r1 = x[i, 1] - p0[kb, 1]
+            s_out[i] = r0 * t[kb, 0] + r1 * t[kb, 1]
+            d_out[i] = r0 * n[kb, 0] + r1 * n[kb, 1]
+    return k_out, s_out, d_out, dist_out
 
 
 # ---------------------------------------------------------------------------
@@ -291,6 +319,113 @@ class OpenLine:
         self.level = spec.level
         self.absorbing = getattr(spec, "treatment", "absorbing") == "absorbing"
         self.code = (np.int64(index) + 1) * OPEN_CODE * GHOST_STRIDE
+
+
+class OpenNetwork:
+    """All open lines of a layer as one set of segments, and the buffer lattice beyond them.
+
+    A point is *outside* (beyond the open boundary) when its signed distance to
+    the line of its nearest segment is negative and its projection falls on that
+    segment, or beyond one of its ends that another open segment shares (the
+    exterior wedge of a corner where open lines meet, or the joint of two pieces
+    of a polyline).  Beyond an end no other open segment shares (an open line
+    meeting a wall) nothing is outside: the wall's images cover the corner.
+    Convex corners only: at a reflex corner of open lines the rule is ambiguous.
+
+    The buffer lattice is the layer's seeding lattice (cell centres
+    :math:`x_0 + (k + 1/2)\\,\\Delta x` of the terrain extent) continued beyond
+    the lines: fluid and buffer together form the seeding lattice, so still
+    water next to an open line sees a complete, regular kernel.
+    """
+
+    def __init__(self, lines, dim: int, extent, spacing: float):
+        self.dim = dim
+        self.dx = float(spacing)
+        self.lo = np.array([e[0] for e in extent], float)
+        geoms = [ln.geom for ln in lines]
+        self.p0 = np.ascontiguousarray(np.concatenate([g.p0 for g in geoms]))
+        self.t = np.ascontiguousarray(np.concatenate([g.t for g in geoms]))
+        self.n = np.ascontiguousarray(np.concatenate([g.n for g in geoms]))
+        self.length = np.ascontiguousarray(np.concatenate([g.length for g in geoms]))
+        self.line = np.concatenate([np.full(len(g.p0), k) for k, g in enumerate(geoms)])
+        m = len(self.p0)
+        self.shared_start = np.zeros(m, bool)
+        self.shared_end = np.zeros(m, bool)
+        if dim == 2:
+            ends = self.p0 + self.length[:, None] * self.t
+            scale = 1e-9 * max(1.0, float(np.abs(np.concatenate([self.p0, ends])).max()))
+            for k in range(m):
+                others = np.arange(m) != k
+                for pt, flag in ((self.p0[k], self.shared_start), (ends[k], self.shared_end)):
+                    near = np.minimum(
+                        np.abs(self.p0[others] - pt).max(axis=1),
+                        np.abs(ends[others] - pt).max(axis=1),
+                    )
+                    flag[k] = bool((near <= scale).any())
+        self._band = -1.0
+        self._cand: dict[str, np.ndarray] = {}
+
+    def locate(self, x: np.ndarray):
+        """Nearest segment ``k``, signed distance ``d``, distance ``dist``, foot point,
+        inward unit normal at the foot and whether each point is outside."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        k, s, d, dist = nearest_point(x, self.p0, self.t, self.n, self.length)
+        if self.dim == 1:
+            foot = self.p0[k].copy()
+            inward = self.n[k].copy()
+            outside = d < 0.0
+            return k, d, dist, foot, inward, outside
+        sc = np.clip(s, 0.0, self.length[k])
+        foot = self.p0[k] + sc[:, None] * self.t[k]
+        on = (s >= 0.0) & (s <= self.length[k])
+        past = ((s < 0.0) & self.shared_start[k]) | ((s > self.length[k]) & self.shared_end[k])
+        outside = (d < 0.0) & (on | past)
+        inward = self.n[k].copy()
+        corner = ~on & (dist > 0.0)
+        inward[corner] = (foot[corner] - x[corner]) / dist[corner, None]
+        return k, d, dist, foot, inward, outside
+
+    def lattice_gid(self, idx: np.ndarray) -> np.ndarray:
+        """Rank-independent ids of lattice points (integer indices (n, dim)), < GHOST_STRIDE."""
+        half = np.int64(1) << np.int64(17 if self.dim == 2 else 35)
+        if np.abs(idx).max(initial=0) >= half:
+            raise ValueError("open boundary: buffer lattice too large for its particle ids")
+        if self.dim == 1:
+            return idx[:, 0] + half
+        return (idx[:, 0] + half) * (np.int64(2) * half) + (idx[:, 1] + half)
+
+    def buffer(self, band: float) -> dict[str, np.ndarray]:
+        """Lattice points outside the network within ``band`` of it (cached; the band
+        only grows): positions, ids, nearest segment, foot points, inward normals."""
+        if band <= self._band:
+            keep = self._cand["dist"] < band
+            return {key: a[keep] for key, a in self._cand.items()}
+        band = max(band, 1.25 * self._band)
+        dx, lo = self.dx, self.lo
+        idx = []
+        ends = self.p0 + self.length[:, None] * self.t
+        for k in range(len(self.p0)):
+            bmin = np.minimum(self.p0[k], ends[k]) - band
+            bmax = np.maximum(self.p0[k], ends[k]) + band
+            i0 = np.floor((bmin - lo) / dx - 0.5).astype(np.int64)
+            i1 = np.ceil((bmax - lo) / dx - 0.5).astype(np.int64)
+            axes = [np.arange(a, b + 1) for a, b in zip(i0, i1, strict=True)]
+            mesh = np.meshgrid(*axes, indexing="ij")
+            idx.append(np.column_stack([g.ravel() for g in mesh]))
+        idx = np.unique(np.concatenate(idx), axis=0)  # lexicographic: a canonical order
+        x = lo + (idx + 0.5) * dx
+        k, _, dist, foot, inward, outside = self.locate(x)
+        sel = outside & (dist < band)
+        self._band = band
+        self._cand = {
+            "x": np.ascontiguousarray(x[sel]),
+            "gid": self.lattice_gid(idx[sel]),
+            "k": k[sel],
+            "dist": dist[sel],
+            "foot": np.ascontiguousarray(foot[sel]),
+            "inward": np.ascontiguousarray(inward[sel]),
+        }
+        return self.buffer(band)
 
 
 class InflowLine:
@@ -369,6 +504,9 @@ class OpenBoundaries:
         self.inflows = [
             InflowLine(s, dim, extent, k, spacing, l_factor) for k, s in enumerate(inflows)
         ]
+        self.l_factor = l_factor
+        self.net = OpenNetwork(self.lines, dim, extent, spacing) if self.lines else None
+        self.buffer_code = OPEN_CODE * GHOST_STRIDE * np.int64(1 + len(self.lines) + 32)
         self.active = np.zeros(0, bool)  # owned particles given a ghost by the last with_ghosts
         self._out_parts: list[np.ndarray] = []  # volumes of the particles removed
         self._in_parts: list[np.ndarray] = []  # volumes of the particles created
@@ -425,7 +563,7 @@ class OpenBoundaries:
         return np.concatenate(self._in_parts) if self._in_parts else np.zeros(0)
 
     # -------------------------------------------------------------- star state
-    def star(self, fields, pts: np.ndarray, reach: float, inward=None):
+    def star(self, fields, pts: np.ndarray, reach: float, inward=None, depth=None):
         """MLS fit of (eta, v) of ``fields`` at ``pts``: (eta*, v*, gradients (m, d, 1 + d), ok).
 
         The fit is centred ``STAR_DEPTH * reach`` inside the line along ``inward``
@@ -444,7 +582,8 @@ class OpenBoundaries:
             centre = pts
             lt = np.full(m, reach / SUPPORT)
         else:
-            centre = pts + STAR_DEPTH * reach * inward
+            depth = STAR_DEPTH if depth is None else depth
+            centre = pts + depth * reach * inward
             lt = np.full(m, STAR_LENGTH * reach)
         l_max = float(fields["l"].max())
         cell = SUPPORT * 0.5 * (float(lt.max()) + l_max) * (1.0 + 1e-12)
@@ -463,8 +602,8 @@ class OpenBoundaries:
         """
         parts = [own]
         self.active = np.zeros(len(own["x"]), bool)
-        for line in self.lines:
-            g = self._line_ghosts(line, own, reach, t)
+        if self.lines:
+            g = self._lattice_ghosts(own, reach, t)
             if g is not None:
                 parts.append(g)
         for inf in self.inflows:
@@ -478,37 +617,75 @@ class OpenBoundaries:
             return own, reach
         return {key: np.concatenate([p[key] for p in parts]) for key in own}, reach
 
-    def _line_ghosts(self, line: OpenLine, own: dict, reach: float, t: float):
+    def _boundary_state(self, src: dict, foot, inward, k, reach: float, t: float):
+        """Boundary state (eta_b, v_b, ok) at foot points on segments ``k`` of the network.
+
+        Two star states from the interior particles ``src``: fitted on the foot point
+        (``STAR_DEPTH``) for the absorbing state, and one reach inside, extrapolated to
+        the line (``INNER_DEPTH``), for supercritical outflow, which keeps the star
+        state: there the flow at the line is the flow upstream, and a state taken
+        from the last particles feeds the buffer back on itself (inflow-channel, a
+        supercritical outflow: discharge error 4.9 % with the foot fit, 0.9 % with
+        the inner one).
+        """
+        z_b = self.elevation(foot)
+
+        def normal_state(depth):
+            eta_s, v_s, _, ok = self.star(src, foot, reach, inward, depth)
+            h_s = np.maximum(np.where(ok, eta_s, z_b) - z_b, 0.0)
+            v_s = np.where(ok[:, None], v_s, 0.0)
+            return h_s, v_s, -np.sum(v_s * inward, axis=1), ok
+
+        h_s, v_s, u_s, ok = normal_state(STAR_DEPTH)
+        h_o, v_o, u_o, ok_o = normal_state(INNER_DEPTH)
+        line = self.net.line[k]
+        level = np.array([series_value(ln.level, t) for ln in self.lines])[line]
+        h_b, u_b = riemann_state(h_s, u_s, np.maximum(level - z_b, 0.0), self.g)
+        absorbing = np.array([ln.absorbing for ln in self.lines])[line]
+        keep = ~absorbing | (ok_o & (u_o > np.sqrt(self.g * h_o)))  # supercritical outflow
+        h_b = np.where(keep, h_o, h_b)
+        u_b = np.where(keep, u_o, u_b)
+        v_s = np.where(keep[:, None], v_o, v_s)
+        u_s = np.where(keep, u_o, u_s)
+        return z_b + h_b, v_s + (u_s - u_b)[:, None] * inward, ok | (keep & ok_o)
+
+    def _lattice_ghosts(self, own: dict, reach: float, t: float):
+        """Buffer particles on the lattice beyond the open lines, carrying the boundary
+        state of their foot points; the boundary state at the foot points of the
+        owned particles that see them (:attr:`active`, :attr:`eta_b`, :attr:`v_b`)."""
         x = own["x"]
+        net = self.net
+        self.eta_b = np.full(len(x), np.nan)
+        self.v_b = np.full((len(x), self.dim), np.nan)
         if len(x) == 0:
             return None
-        k, d, along = line.geom.nearest(x, reach)
-        sel = np.nonzero((d >= 0.0) & (d < reach) & along)[0]
-        if len(sel) == 0:
-            return None
-        self.active[sel] = True
-        n = line.geom.n[k[sel]]
-        foot = x[sel] - d[sel, None] * n
-        near = np.nonzero(line.geom.nearest(x, 3.0 * reach)[1] < 3.0 * reach)[0]
+        k, _, dist, foot, inward, out = net.locate(x)
+        near = np.nonzero(dist < 3.0 * reach)[0]
         src = {key: own[key][near] for key in ("x", "gid", "l", "eta", "v", "V", "h")}
-        eta_s, v_s, _, ok = self.star(src, foot, reach, n)
-        src_i = {key: a[sel] for key, a in own.items()}
-        eta_s = np.where(ok, eta_s, src_i["eta"])
-        v_s = np.where(ok[:, None], v_s, src_i["v"])
-        z_b = self.elevation(foot)
-        h_s = np.maximum(eta_s - z_b, 0.0)
-        u_s = -np.sum(v_s * n, axis=1)
-        h_inf = np.maximum(series_value(line.level, t) - z_b, 0.0)
-        h_b, u_b = riemann_state(h_s, u_s, h_inf, self.g, line.absorbing)
-        v_b = v_s + (u_s - u_b)[:, None] * n
-        eta_b = z_b + h_b
-        g = {key: a.copy() for key, a in src_i.items()}
-        g["x"] = src_i["x"] - 2.0 * d[sel, None] * n
+        act = np.nonzero(~out & (dist < reach))[0]
+        if len(act):
+            eta_b, v_b, ok = self._boundary_state(src, foot[act], inward[act], k[act], reach, t)
+            act, eta_b, v_b = act[ok], eta_b[ok], v_b[ok]
+            self.active[act] = True
+            self.eta_b[act] = eta_b
+            self.v_b[act] = v_b
+        b = net.buffer(reach)
+        if len(b["x"]) == 0:
+            return None
+        eta_b, v_b, ok = self._boundary_state(src, b["foot"], b["inward"], b["k"], reach, t)
+        if not ok.any():
+            return None
+        b = {key: a[ok] for key, a in b.items()}
+        eta_b, v_b = eta_b[ok], v_b[ok]
+        m = len(eta_b)
+        g = {key: np.zeros((m,) + a.shape[1:], a.dtype) for key, a in own.items()}
+        g["x"] = b["x"]
+        g["gid"] = b["gid"] + self.buffer_code
         g["eta"] = eta_b
         g["v"] = v_b
-        g["h"] = np.maximum(h_b, 0.5 * src_i["h"])
-        g["V"] = src_i["V"] * (g["h"] / src_i["h"])
-        g["gid"] = src_i["gid"] + line.code
+        g["h"] = np.maximum(eta_b - self.elevation(b["x"]), self.depth_floor)
+        g["V"] = g["h"] * net.dx**self.dim
+        g["l"] = np.full(m, self.l_factor * net.dx)
         return g
 
     def _inflow_state(self, inf: InflowLine, own: dict, reach: float, t: float) -> None:
@@ -522,7 +699,7 @@ class OpenBoundaries:
         r_star = math.nan
         if need_star and len(own["x"]):
             mid = inf.col_foot[len(inf.col_foot) // 2 : len(inf.col_foot) // 2 + 1]
-            eta_s, v_s, _, ok = self.star(own, mid, max(reach, 1e-300), inf.col_n[:1])
+            eta_s, v_s, _, ok = self.star(own, mid, max(reach, 1e-300), inf.col_n[:1], INNER_DEPTH)
             if ok[0]:
                 h_s = max(float(eta_s[0] - self.elevation(mid)[0]), 0.0)
                 if h_s > self.depth_floor:
@@ -587,14 +764,8 @@ class OpenBoundaries:
         """
         x = layer.x
         gone = np.zeros(layer.n, bool)
-        # a particle leaves an open line once its centre is within a quarter of its own
-        # spacing of it (a particle nearly on the line and its own ghost would coincide)
-        margin = EXIT_MARGIN * (layer.V / np.maximum(layer.h, self.depth_floor)) ** (1 / self.dim)
-        for ln in self.lines:
-            if layer.n == 0:
-                break
-            _, d, along = ln.geom.nearest(x, 0.0)
-            gone |= (d < margin) & along
+        if self.net is not None and layer.n:
+            gone |= self.net.locate(x)[5]  # a particle leaves once its centre is outside
         for inf in self.inflows:
             if layer.n == 0:
                 break

@@ -175,6 +175,7 @@ class Numerics:
     bulk: bool = True
     soil_relax: float = 0.0
     water_relax: float = 0.0
+    edge_noise: float = 0.0
     depth_floor: float = 1e-6
     dt_max: float = 1.0
 

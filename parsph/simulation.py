@@ -446,9 +446,17 @@ class Simulation:
         self._check_term(name, x, accel, f"{name} momentum (surface gradient, viscosity)")
         self._check_term(name, x, dlnh, f"{name} continuity (d ln h/dt)")
         self._raise_pending()
-        drop = water.edge_drop(x, wk.l[:n], wk.eta[:n], h_eff, deficit, grad_eta, base)
-        if wk.fixed is not None:  # open-line ghosts complete the kernel: no free edge there
-            drop[self.open[name].active[:n]] = 0.0
+        drop = water.edge_drop(
+            x, wk.l[:n], wk.eta[:n], h_eff, deficit, grad_eta, base, noise=self.num.edge_noise
+        )
+        if wk.fixed is not None:
+            # next to an open line the missing part of the kernel (between the particles and
+            # the buffer) carries the boundary state: the surface drops to eta_b, not to the
+            # bed, and the velocity there is v_b (parsph.open_boundaries, "Missing kernel")
+            ob = self.open[name]
+            act = np.flatnonzero(ob.active[:n])
+            drop[act] = wk.eta[act] - ob.eta_b[act]
+            dlnh[act] += np.sum((ob.v_b[act] - wk.v[act]) * deficit[act], axis=1)
         if name == "soil":
             k2 = np.asarray(cos2)[:, None]
             av = accel + self.g * grad_eta

@@ -106,14 +106,10 @@ def test_energy_never_grows(default_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured RMS(A - B) = 6.2 % of the peak over the 60 s run (1.8 % up to 45 s), "
-    "then case A drains through its open end; see CHANGELOG 'Known gaps'",
-)
 def test_cases_a_and_b_gauges_agree_within_5_percent():
     """Seed Figs. 9 and 11: the absorbing end (A) against a 12 km flat floor (B), gauge at
-    885 m, compared up to the end of the run, before any reflection from B's wall."""
+    885 m, compared up to the end of the run, before any reflection from B's wall
+    (measured: 2.98 % of the peak over the 60 s run)."""
     import sys
     from pathlib import Path
 

@@ -148,6 +148,43 @@ def _err(d, field, words):
     assert words in str(exc.value)
 
 
+def test_buffer_lattice_beyond_open_lines_and_corner():
+    """Buffer points: the seeding lattice continued beyond the lines, within the band,
+    the exterior wedge of a corner where two open lines meet included, none past an
+    end that meets no other open line; outside/inside as the fluid side says."""
+    a = OpenLine(points=((0.0, 2.0), (0.0, 0.0)), level=0.5)  # x = 0, fluid x > 0
+    b = OpenLine(points=((0.0, 0.0), (2.0, 0.0)), level=0.5)  # y = 0, fluid y > 0: corner
+    ob = OpenBoundaries([a, b], [], 2, ((0.0, 2.0), (0.0, 2.0)), lambda p: 0 * p[:, 0], G, 0.1, 1.3)
+    buf = ob.net.buffer(0.26)
+    x = buf["x"]
+    k = np.rint(x / 0.1 - 0.5)
+    assert np.abs(x - (k + 0.5) * 0.1).max() < 1e-12  # on the lattice
+    beyond_a = (x[:, 0] < 0) & (x[:, 1] > 0)
+    beyond_b = (x[:, 1] < 0) & (x[:, 0] > 0)
+    wedge = (x[:, 0] < 0) & (x[:, 1] < 0)
+    assert beyond_a.sum() == beyond_b.sum() == 3 * 20  # three columns along 2 m
+    c = np.array([0.05, 0.15, 0.25])
+    assert wedge.sum() == (np.hypot(*np.meshgrid(c, c)) < 0.26).sum() == 6  # within 0.26 m of 0
+    assert len(x) == beyond_a.sum() + beyond_b.sum() + wedge.sum()
+    assert len(np.unique(buf["gid"])) == len(x)
+    _, _, _, _, inward, out = ob.net.locate(np.array([[-0.05, 1.0], [0.05, 1.0], [-0.1, -0.1],
+                                                      [0.1, 0.1], [-0.05, 2.5]]))  # fmt: skip
+    assert out.tolist() == [True, False, True, False, False]  # past a's free end: not outside
+    assert inward[2] == pytest.approx([math.sqrt(0.5), math.sqrt(0.5)])
+
+
+def test_missing_kernel_keeps_still_water_still():
+    """Particles next to the buffer carry the boundary state of their foot points; for
+    still water at the line's level it is the level itself, so the gap terms vanish."""
+    sim = Simulation(resolve("reflection-2d", {"params.case": "still"}).scene)
+    sim.step()
+    ob = sim.open["water"]
+    act = ob.active[: sim.water.n]
+    assert act.sum() > 0
+    assert np.abs(ob.eta_b[: sim.water.n][act] - 0.5).max() <= 1e-13
+    assert np.abs(sim.water.v).max() <= 1e-13
+
+
 def _base():
     import tomllib
 
@@ -234,20 +271,9 @@ def test_reflection_1d_wall_case():
     assert m["reflection_coefficient"] >= 0.9
 
 
-BORE_GAP = (
-    "known gap (issue 4): the flow 2 m upstream of the line matches the reference to 1.9e-4 m, "
-    "but a disturbance of 0.29 m stands within 0.5 m of the line (reflection 0.55 there)"
-)
-TWO_D_GAP = (
-    "known gap (issue 4): in 2D the boundary zone goes unstable at dx = 0.1-0.15 m (a particle "
-    "next to the line is compressed, dt collapses); at dx = 0.3 m (tested here) it runs but "
-    "reflects 0.222 (curved) and 0.362 (45 deg line), window measure at the gauge"
-)
-
-
 @pytest.mark.slow
-@pytest.mark.xfail(reason=BORE_GAP, strict=False)
 def test_supercritical_bore_leaves():
+    """Measured: 0.024 (0.0126 m at 0.5 m before the line, 5.8e-6 m at 2 m; bore 0.52 m)."""
     _, m, _ = simulate("reflection-1d", **{"params.case": "bore"})
     assert m["reflection_coefficient"] <= 0.03
     assert m["volume_budget_error_rel"] <= 1e-12
@@ -262,22 +288,43 @@ def test_still_water_1d_open_ends():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason=TWO_D_GAP, strict=True)
 @pytest.mark.parametrize("case", ["line45", "curved"])
 def test_reflection_2d(case):
-    _, m, _ = simulate("reflection-2d", **{"params.case": case, "params.spacing": 0.3})
+    """At the scene's spacing 0.1 m (measured: 0.026 line45, 0.038 curved).  The reflected
+    signal is this run minus a reference run whose walls are too far to be felt."""
+    _, m, _ = simulate("reflection-2d", **{"params.case": case})
+    assert m["incident_amplitude"] > 0.005
     assert m["reflection_coefficient"] <= 0.05
     assert m["volume_budget_error_rel"] <= 1e-12
 
 
 @pytest.mark.slow
 def test_still_basin_two_open_lines():
-    """At dx = 0.4 m (measured: 2.0e-8 m, 1.1e-16 over 100 s).  At the scene's default
-    0.2 m the basin goes unstable near 95 s (CHANGELOG, known gaps): not run here."""
-    _, m, _ = simulate("reflection-2d", **{"params.case": "still", "params.spacing_still": 0.4})
+    """At the scene's spacing 0.2 m, 100 s (measured: 2.2e-16 m, volume change 0)."""
+    _, m, _ = simulate("reflection-2d", **{"params.case": "still"})
     assert m["level_change_max"] <= 1e-3
     assert m["volume_change_rel"] <= 1e-4
     assert m["volume_budget_error_rel"] <= 1e-12
+
+
+@pytest.mark.slow
+def test_still_basin_open_lines_damp_a_perturbation():
+    """The same basin with random velocities of 1 mm/s at t = 0: the open lines neither
+    drain nor fill it and the disturbance dies out (measured: level within 0.36 mm,
+    largest speed 3.3e-3 -> 1.6e-6 m/s over 100 s, volume change 0)."""
+    sim = Simulation(resolve("reflection-2d", {"params.case": "still"}).scene)
+    w = sim.water
+    w.v += 1e-3 * np.random.default_rng(1).standard_normal(w.v.shape)
+    v_start = np.abs(w.v).max()
+    dev = 0.0
+    while sim.t < 100.0:
+        sim.step(100.0)
+        dev = max(dev, float(np.abs(sim.water.h + sim.elevation(sim.water.x) - 0.5).max()))
+    assert dev <= 1e-3
+    assert np.abs(sim.water.v).max() <= 1e-2 * v_start
+    v0 = sim.volume0["water"]
+    assert abs(sim.volume() + sim.open["water"].volume_out - v0) <= 1e-12 * v0
+    assert abs(sim.volume() - v0) <= 1e-4 * v0
 
 
 @pytest.mark.slow

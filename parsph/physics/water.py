@@ -261,6 +261,7 @@ def edge_drop(
     grad_eta: np.ndarray,
     elevation,
     reach: float = 2.0,
+    noise: float = 0.0,
 ) -> np.ndarray:
     """Drop of the free surface across a free edge, :math:`0 \\le \\eta_i - \\eta^*_i \\le h_i`.
 
@@ -276,6 +277,20 @@ def edge_drop(
     bank rises above the (possibly tilted) surface feels no edge force: still
     water stays still and Thacker's planar surface slides without its thin
     edge being squeezed.
+
+    With ``noise`` :math:`\\epsilon_0 > 0` (``numerics.edge_noise``, default 0:
+    off) only a kernel that lacks part of its support counts as an edge: the
+    drop is weighted by :math:`\\mathrm{clip}((|D_i| l_i - \\epsilon_0)/\\epsilon_0, 0, 1)`,
+    so the small deficit of a slightly disordered lattice inside the water
+    feels nothing.  On the seeding lattice :math:`|D| l` = 0.58 for the edge
+    row and 0.07-0.08 for the next one (1D and 2D).  The force
+    :math:`-g h_i D_i` on lattice disorder inside the water feeds a growing mode
+    of a lake at rest in the corrected forms (2D basin, dx = 0.2 m, walls or
+    open lines: a 1e-6 m/s perturbation grows to 1 mm in 30 s; with
+    :math:`\\epsilon_0` = 0.005 it decays).  It also keeps thin sloping flows
+    ordered: with :math:`\\epsilon_0` = 0.005 the Lituya run-up falls from 455 to
+    245 m and the inflow-channel discharge error rises from 0.9 to 2.8 %, so
+    it is off by default (CHANGELOG, known gaps).
     """
     norm = np.sqrt(np.sum(deficit**2, axis=1))
     safe = np.where(norm > 0.0, norm, 1.0)
@@ -284,7 +299,10 @@ def edge_drop(
     bank = z_out > eta - h
     eta_out = eta + np.where(bank, np.sum(grad_eta * step, axis=1), 0.0)
     drop = np.where(norm > 0.0, np.maximum(eta_out - z_out, 0.0), 0.0)
-    return np.minimum(drop, h)
+    drop = np.minimum(drop, h)
+    if noise > 0.0:
+        drop *= np.clip((norm * l - noise) / noise, 0.0, 1.0)
+    return drop
 
 
 # --------------------------------------------------------------------------- conservative bulk

@@ -28,12 +28,29 @@ ends open at level 1 m), by ``params.case``:
   1 m) released at rest at (6, 6) in the square [0, 16]^2 cut by an open line
   x + y = 20 at 45 deg to the particle lattice (the other sides open too).  A
   gauge on the diagonal between source and line records the incident and the
-  reflected signal; a companion run with the 45 deg line as a wall is stepped
-  alongside.
+  reflected signal.
 * ``curved``: the same hump at the centre of a disc of radius 8 m whose
   whole rim is one curved open polyline (96 segments).
 * ``still``: a basin at rest over a bump (level 0.5 m), open lines at x = 0
-  and x = 10 m meeting walls at y = 0 and y = 4 m at the corners, 100 s.
+  and x = 10 m meeting walls at y = 0 and y = 4 m at the corners, 100 s, with
+  ``numerics.edge_noise`` = ``params.edge_noise`` (0.005): without it the
+  free-edge force on lattice disorder grows a mode of the lake at rest near
+  60 s (level 10 mm off at 100 s, the same with walls instead of open lines).
+
+A radial wave has a trailing trough (no Huygens principle in 2D): after the
+crest has passed, the gauge stays below the still level even with a perfect
+boundary (linear theory: 27 % (line45) and 12 % (curved) of the crest after
+the crest has reached the line), so the gauge alone cannot tell the reflected
+wave.  A reference run of the same hump on the same lattice points, in a
+square closed by walls too far away to be felt at the gauge before the end
+(``params.end=reference``, stepped alongside), gives the incident wave alone,
+and ``reflection_coefficient`` = max_t |eta - eta_ref| / max_t (eta_ref - h0)
+at the gauge.  The first-order (plane-wave) absorbing condition itself is
+not exact for a cylindrical wave: a linear finite-difference solution with
+the same condition (dx = 0.025 m and dr = 0.005 m) reflects 0.031 (line45)
+and 0.044 (curved) by this measure.  ``params.end=wall`` makes the 45 deg
+line (or the rim) a wall.  ``window_coefficient`` is the gauge alone after
+the crest reaches the line (the former measure).
 
 ``inflow-channel``: constant discharge q into an empty 1D channel of slope
 S, Manning n, from an inflow at x = 0 to an open outflow at the lower end;
@@ -349,9 +366,9 @@ class Reflection2D(_OpenScene):
         "h0": 1.0,
         "amplitude": 0.05,
         "width": 1.0,
-        "compare": False,
         "t_still": 100.0,
         "spacing_still": 0.2,
+        "edge_noise": 0.005,
         "segments": 96,
     }
     gauge_names = ("G1",)
@@ -359,6 +376,8 @@ class Reflection2D(_OpenScene):
     def scene_dict(self, p):
         case, h0 = p["case"], p["h0"]
         hump = f"{h0} + {p['amplitude']}*exp(-((x-XC)**2 + (y-YC)**2)/{p['width']}**2)"
+        if case in ("line45", "curved") and p["end"] == "reference":
+            return self._reference(p, hump)
         if case == "line45":
             xc = yc = 6.0
             d = {
@@ -416,6 +435,9 @@ class Reflection2D(_OpenScene):
             t_end = (R + 0.4 * R + 3.0 * p["width"]) / c0
         elif case == "still":
             d = {
+                # the free-edge force on lattice disorder destabilises this lake at rest
+                # after ~60 s, with walls as with open lines (parsph.physics.water.edge_drop)
+                "numerics": {"edge_noise": p["edge_noise"]},
                 "terrain": {
                     "extent": [[0.0, 10.0], [0.0, 4.0]],
                     "expr": "0.1*exp(-((x-5)**2 + (y-2)**2)) + 0.02*x",
@@ -442,10 +464,50 @@ class Reflection2D(_OpenScene):
         d["params"] = dict(p)
         return d
 
+    # the reference run: the same hump at the same lattice points in a square closed by
+    # walls so far away that nothing they reflect reaches the gauge before t_end, leading
+    # edge (2.5 half-widths) included; both the offset and the width are multiples of
+    # 0.6 m, so of every spacing the tests use (0.1, 0.15, 0.2, 0.3 m)
+    REF_BOX = {"line45": (-3.6, 15.6), "curved": (-3.6, 19.8)}
+    SOURCE = {"line45": (6.0, 6.0), "curved": (8.0, 8.0)}
+
+    def _reference(self, p, hump):
+        """Scene of the reference run of ``line45`` / ``curved`` (``params.end=reference``)."""
+        from parsph.scene import SceneError
+
+        case = p["case"]
+        main = self.scene_dict(dict(p, end="open"))
+        (xc, yc), (lo, hi) = self.SOURCE[case], self.REF_BOX[case]
+        for length in (-lo, hi - lo):
+            k = length / p["spacing"]
+            if abs(k - round(k)) > 1e-9:
+                raise SceneError(
+                    "params.spacing",
+                    f"the reference run needs {length:g} m / spacing to be an integer",
+                )
+        g = main["gauges"][0]["position"]
+        lead = 2.5 * p["width"]
+        c0 = math.sqrt(G * p["h0"])
+        half = min(xc - lo, yc - lo, hi - xc, hi - yc)
+        back = 2.0 * half - math.hypot(g[0] - xc, g[1] - yc) - lead  # earliest echo path
+        assert back >= c0 * main["scene"]["t_end"], "reference square too small"
+        depth = hump.replace("XC", str(xc)).replace("YC", str(yc))
+        ring = [[lo, lo], [hi, lo], [hi, hi], [lo, hi], [lo, lo]]
+        return {
+            "scene": dict(main["scene"]),
+            "terrain": {"extent": [[lo, hi], [lo, hi]], "expr": "0"},
+            "water": {"spacing": p["spacing"], "regions": [{"kind": "all", "depth": depth}]},
+            "walls": [{"points": ring}],
+            "gauges": main["gauges"],
+            "numerics": {"bulk": False},  # the forms the open run uses (Simulation.bulk)
+            "params": dict(p),
+        }
+
     def companion(self, p):
-        if not p["compare"] or p["case"] == "still":
+        """The reference run (line45, curved): the incident wave alone at the gauge."""
+        if p["case"] == "still" or p["end"] == "reference":
             return None
-        return self.scene_dict(dict(p, compare=False, end="wall"))
+        return self.scene_dict(dict(p, end="reference"))
 
     def start(self, sim):
         state = super().start(sim)
@@ -456,6 +518,8 @@ class Reflection2D(_OpenScene):
             state["t_split"] = (20.0 - 12.0) / math.sqrt(2.0) / c0
         elif p["case"] == "curved":
             state["t_split"] = 8.0 / c0
+        self.label_main = "open line" if p["end"] == "open" else p["end"]
+        self.label_comp = "reference: walls far away (incident wave alone)"
         return state
 
     def on_step(self, sim, state):
@@ -466,15 +530,19 @@ class Reflection2D(_OpenScene):
         p = state["p"]
         m, ref, bud = self.budget_metrics(sim, state)
         t, eta, eta_c = self.series(state)
-        if p["case"] in ("line45", "curved"):
-            rc, inc, refl = _window_reflection(t, eta[:, 0] - p["h0"], state["t_split"])
-            m.update(reflection_coefficient=rc, incident_amplitude=inc, reflected_amplitude=refl)
+        if p["case"] in ("line45", "curved") and eta_c is not None:
+            # reflected signal = this run minus the reference (the incident wave alone: a
+            # radial wave has a trailing trough, so the gauge alone cannot separate them)
+            inc = float(np.nanmax(eta_c[:, 0] - p["h0"]))
+            refl = float(np.nanmax(np.abs(eta[:, 0] - eta_c[:, 0])))
+            m.update(
+                reflection_coefficient=refl / inc,
+                incident_amplitude=inc,
+                reflected_amplitude=refl,
+                window_coefficient=_window_reflection(t, eta[:, 0] - p["h0"], state["t_split"])[0],
+            )
             ref["reflection_coefficient"] = {"max": 0.05} if p["end"] == "open" else {"min": 0.9}
-            if eta_c is not None:
-                m["wall_reflection_coefficient"] = _window_reflection(
-                    t, eta_c[:, 0] - p["h0"], state["t_split"]
-                )[0]
-        else:
+        elif p["case"] == "still":
             self.still_metrics(sim, state, bud, m, ref)
         return m, ref
 
