@@ -289,8 +289,7 @@ def edge_drop(
     open lines: a 1e-6 m/s perturbation grows to 1 mm in 30 s; with
     :math:`\\epsilon_0` = 0.005 it decays).  It also keeps thin sloping flows
     ordered: with :math:`\\epsilon_0` = 0.005 the Lituya run-up falls from 455 to
-    245 m and the inflow-channel discharge error rises from 0.9 to 2.8 %, so
-    it is off by default (CHANGELOG, known gaps).
+    245 m, so it is off by default (CHANGELOG, known gaps).
     """
     norm = np.sqrt(np.sum(deficit**2, axis=1))
     safe = np.where(norm > 0.0, norm, 1.0)
