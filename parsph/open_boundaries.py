@@ -637,25 +637,17 @@ class OpenBoundaries:
             return h_s, v_s, -np.sum(v_s * inward, axis=1), ok
 
         h_s, v_s, u_s, ok = normal_state(STAR_DEPTH)
+        h_o, v_o, u_o, ok_o = normal_state(INNER_DEPTH)
         line = self.net.line[k]
         level = np.array([series_value(ln.level, t) for ln in self.lines])[line]
         h_b, u_b = riemann_state(h_s, u_s, np.maximum(level - z_b, 0.0), self.g)
         absorbing = np.array([ln.absorbing for ln in self.lines])[line]
-        # the inner fit only where the flow may be supercritical (or the line lets out)
-        need = np.flatnonzero(~absorbing | ~ok | (u_s > 0.5 * np.sqrt(self.g * h_s)))
-        keep = np.zeros(len(foot), bool)
-        if len(need):
-            sub = {"foot": foot[need], "inward": inward[need], "z": z_b[need]}
-            eta_o, v_o, _, ok_o = self.star(src, sub["foot"], reach, sub["inward"], INNER_DEPTH)
-            h_o = np.maximum(np.where(ok_o, eta_o, sub["z"]) - sub["z"], 0.0)
-            v_o = np.where(ok_o[:, None], v_o, 0.0)
-            u_o = -np.sum(v_o * sub["inward"], axis=1)
-            kn = ok_o & (~absorbing[need] | (u_o > np.sqrt(self.g * h_o)))  # supercritical
-            sel = need[kn]
-            keep[sel] = True
-            h_b[sel], u_b[sel], u_s[sel], v_s[sel] = h_o[kn], u_o[kn], u_o[kn], v_o[kn]
-            ok = ok | keep
-        return z_b + h_b, v_s + (u_s - u_b)[:, None] * inward, ok
+        keep = ~absorbing | (ok_o & (u_o > np.sqrt(self.g * h_o)))  # supercritical outflow
+        h_b = np.where(keep, h_o, h_b)
+        u_b = np.where(keep, u_o, u_b)
+        v_s = np.where(keep[:, None], v_o, v_s)
+        u_s = np.where(keep, u_o, u_s)
+        return z_b + h_b, v_s + (u_s - u_b)[:, None] * inward, ok | (keep & ok_o)
 
     def _lattice_ghosts(self, own: dict, reach: float, t: float):
         """Buffer particles on the lattice beyond the open lines, carrying the boundary
@@ -671,23 +663,20 @@ class OpenBoundaries:
         near = np.nonzero(dist < 3.0 * reach)[0]
         src = {key: own[key][near] for key in ("x", "gid", "l", "eta", "v", "V", "h")}
         act = np.nonzero(~out & (dist < reach))[0]
+        if len(act):
+            eta_b, v_b, ok = self._boundary_state(src, foot[act], inward[act], k[act], reach, t)
+            act, eta_b, v_b = act[ok], eta_b[ok], v_b[ok]
+            self.active[act] = True
+            self.eta_b[act] = eta_b
+            self.v_b[act] = v_b
         b = net.buffer(reach)
-        nb_ = len(b["x"])
-        feet = np.concatenate([b["foot"], foot[act]])
-        normals = np.concatenate([b["inward"], inward[act]])
-        segs = np.concatenate([b["k"], k[act]])
-        if len(feet) == 0:
+        if len(b["x"]) == 0:
             return None
-        eta_all, v_all, ok_all = self._boundary_state(src, feet, normals, segs, reach, t)
-        ok_a = ok_all[nb_:]
-        self.active[act[ok_a]] = True
-        self.eta_b[act[ok_a]] = eta_all[nb_:][ok_a]
-        self.v_b[act[ok_a]] = v_all[nb_:][ok_a]
-        ok = ok_all[:nb_]
+        eta_b, v_b, ok = self._boundary_state(src, b["foot"], b["inward"], b["k"], reach, t)
         if not ok.any():
             return None
         b = {key: a[ok] for key, a in b.items()}
-        eta_b, v_b = eta_all[:nb_][ok], v_all[:nb_][ok]
+        eta_b, v_b = eta_b[ok], v_b[ok]
         m = len(eta_b)
         g = {key: np.zeros((m,) + a.shape[1:], a.dtype) for key, a in own.items()}
         g["x"] = b["x"]

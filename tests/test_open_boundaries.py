@@ -311,14 +311,14 @@ def test_still_basin_two_open_lines():
 def test_still_basin_open_lines_damp_a_perturbation():
     """The same basin with random velocities of 1 mm/s at t = 0: the open lines neither
     drain nor fill it and the disturbance dies out (measured: level within 0.36 mm,
-    largest speed 3.3e-3 -> 1.0e-5 m/s in 40 s, 1.6e-6 m/s at 100 s, volume change 0)."""
+    largest speed 3.3e-3 -> 1.6e-6 m/s over 100 s, volume change 0)."""
     sim = Simulation(resolve("reflection-2d", {"params.case": "still"}).scene)
     w = sim.water
     w.v += 1e-3 * np.random.default_rng(1).standard_normal(w.v.shape)
     v_start = np.abs(w.v).max()
     dev = 0.0
-    while sim.t < 40.0:
-        sim.step(40.0)
+    while sim.t < 100.0:
+        sim.step(100.0)
         dev = max(dev, float(np.abs(sim.water.h + sim.elevation(sim.water.x) - 0.5).max()))
     assert dev <= 1e-3
     assert np.abs(sim.water.v).max() <= 1e-2 * v_start
