@@ -106,6 +106,22 @@ class Walls:
     def __len__(self) -> int:
         return len(self.segments)
 
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        """Unsigned distance of points ``x`` (n, dim) to the nearest wall (inf if none).
+
+        In 2D the distance to each segment itself (its end points included), not to
+        its line.
+        """
+        x = np.asarray(x, float).reshape(-1, self.dim)
+        best = np.full(len(x), np.inf)
+        for seg in self.segments:
+            e = x - seg.p0
+            if self.dim == 2:
+                s = np.clip(e @ seg.t, 0.0, seg.length)
+                e = e - s[:, None] * seg.t
+            best = np.minimum(best, np.sqrt(np.sum(e * e, axis=1)))
+        return best
+
     def _near(self, seg: Segment, x: np.ndarray, reach: float):
         x = np.ascontiguousarray(x, dtype=np.float64)
         return _near_kernel(x, seg.p0, seg.n, seg.t, seg.length, float(reach))

@@ -11,6 +11,7 @@ soil layer, a closed basin has no open boundary.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -175,9 +176,25 @@ class Numerics:
     bulk: bool = True
     soil_relax: float = 0.0
     water_relax: float = 0.0
-    edge_noise: float = 0.0
+    edge_noise: float | None = None  # None: EDGE_NOISE[dim] (see for_dim)
     depth_floor: float = 1e-6
     dt_max: float = 1.0
+
+    def for_dim(self, dim: int) -> Numerics:
+        """These numerics with the defaults that depend on the dimension filled in.
+
+        ``edge_noise`` (:func:`parsph.physics.water.edge_drop`) defaults to
+        ``EDGE_NOISE[dim]``: on in 2D, where particles leave the seeding lattice
+        and the free-edge force on their disorder grows a mode of a lake at rest;
+        off in 1D, where particles keep their order and a disturbed lake at rest
+        comes back to rest without it.
+        """
+        if self.edge_noise is not None:
+            return self
+        return dataclasses.replace(self, edge_noise=EDGE_NOISE[dim])
+
+
+EDGE_NOISE = {1: 0.0, 2: 0.001}
 
 
 @dataclass(frozen=True)

@@ -743,7 +743,7 @@ def _parse_numerics(d: Mapping) -> Numerics:
     if not 0 < num.cfl <= 1:
         raise SceneError("numerics.cfl", f"must be in (0, 1], got {num.cfl:g}")
     for name, (text, ok) in _NUMERICS_RULES.items():
-        if hasattr(num, name) and not ok(getattr(num, name)):
+        if getattr(num, name, None) is not None and not ok(getattr(num, name)):
             raise SceneError(f"numerics.{name}", f"must be {text}, got {getattr(num, name):g}")
     return num
 
@@ -843,7 +843,7 @@ def scene_from_dict(
         open=_parse_open(d, dim, terrain.extent),
         inflow=_parse_inflow(d, dim, terrain.extent, "water" in d),
         gauges=_parse_gauges(d, dim, terrain.extent),
-        numerics=_parse_numerics(d),
+        numerics=_parse_numerics(d).for_dim(dim),
         output=_parse_output(d),
         params=_parse_params(d),
         source=source,
@@ -1045,7 +1045,7 @@ def scene_to_toml(scene: Scene) -> str:
         parts += _section("[[inflow]]", dataclasses.asdict(flow))
     for g in scene.gauges:
         parts += _section("[[gauges]]", {"name": g.name, "position": g.position})
-    parts += _section("[numerics]", dataclasses.asdict(scene.numerics))
+    parts += _section("[numerics]", dataclasses.asdict(scene.numerics.for_dim(scene.dim)))
     parts += _section("[output]", dataclasses.asdict(scene.output))
     if scene.params:
         parts += _section("[params]", dict(scene.params))

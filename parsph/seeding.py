@@ -56,8 +56,21 @@ def region_depth(region: Region, p: np.ndarray, z: np.ndarray, base_dir=None) ->
     return np.maximum(_value(region.depth, p), 0.0)
 
 
-def seed_layer(name: str, spec, terrain, extent, dim: int, gid0: int = 0, base_dir=None) -> Layer:
-    """Particles of one layer from its scene spec (spacing, regions)."""
+WALL_GAP = 0.25  # no particle closer to a wall than this many spacings
+
+
+def seed_layer(
+    name: str, spec, terrain, extent, dim: int, gid0: int = 0, base_dir=None, walls=None
+) -> Layer:
+    """Particles of one layer from its scene spec (spacing, regions).
+
+    With ``walls`` (:class:`parsph.boundaries.Walls`), lattice points closer than
+    ``WALL_GAP`` spacings to a wall get no particle: a particle's mirror image
+    would sit closer to it than half a spacing (on top of it for a point on the
+    wall), and the pair is squeezed.  A wall along a lattice line leaves its
+    nearest points half a spacing away, so only walls oblique to the lattice
+    (a 45 deg wall through lattice points, a curved wall) lose points.
+    """
     p = lattice(extent, spec.spacing)
     z = terrain.elevation(p)
     depth = np.zeros(len(p))
@@ -71,6 +84,8 @@ def seed_layer(name: str, spec, terrain, extent, dim: int, gid0: int = 0, base_d
             for d, comp in enumerate(region.velocity):
                 vel[m, d] = _value(comp, p[m])
     wet = depth > 0.0
+    if walls is not None and len(walls):
+        wet &= walls.distance(p) >= WALL_GAP * spec.spacing
     n = int(wet.sum())
     return Layer(
         name=name,

@@ -115,7 +115,7 @@ class Simulation:
         self.scene = scene
         self.seam = seam or SerialSeam()
         self.dim = scene.dim
-        self.num = scene.numerics
+        self.num = scene.numerics.for_dim(scene.dim)
         self.g = water.G
         self.terrain = make_terrain(scene.terrain, scene.dim, base_dir)
         self.extent = scene.terrain.extent
@@ -129,13 +129,15 @@ class Simulation:
         self.layers = {}
         if scene.soil is not None:
             self.layers["soil"] = seed_layer(
-                "soil", scene.soil, self.terrain, self.extent, self.dim, base_dir=base_dir
-            )
+                "soil", scene.soil, self.terrain, self.extent, self.dim,
+                base_dir=base_dir, walls=self.walls,
+            )  # fmt: skip
         if scene.water is not None:
             bed = _SoilTop(self) if scene.soil is not None else self.terrain
             water_layer = seed_layer(
-                "water", scene.water, bed, self.extent, self.dim, base_dir=base_dir
-            )
+                "water", scene.water, bed, self.extent, self.dim,
+                base_dir=base_dir, walls=self.walls,
+            )  # fmt: skip
             self.layers = {"water": water_layer, **self.layers}
         # every rank seeded every particle (same gids everywhere); keep this rank's share
         self._distribute()

@@ -292,10 +292,25 @@ def test_still_water_1d_open_ends():
 def test_reflection_2d(case):
     """At the scene's spacing 0.1 m (measured: 0.026 line45, 0.038 curved).  The reflected
     signal is this run minus a reference run whose walls are too far to be felt."""
-    _, m, _ = simulate("reflection-2d", **{"params.case": case})
+    _, m, _ = simulate("reflection-2d", **{"params.case": case, "params.wall_case": False})
     assert m["incident_amplitude"] > 0.005
     assert m["reflection_coefficient"] <= 0.05
     assert m["volume_budget_error_rel"] <= 1e-12
+
+
+@pytest.mark.slow
+def test_reflection_2d_wall_case():
+    """The 45 deg line as a wall (the other sides too: their echoes come after the end),
+    stepped beside the open run at dx = 0.2 m: stable, and it sends back a wave of the size
+    the method of images predicts from the reference (the reference at the gauge's mirror
+    image), where the open line sends back less than 5 % (measured: wall 0.66, images
+    0.55, open line 0.023; the wall run also carries the start-up waves of its oblique
+    wall and 135 deg corners, 1.2 mm of a 7 mm crest at the gauge)."""
+    _, m, _ = simulate("reflection-2d", **{"params.case": "line45", "params.spacing": 0.2})
+    wall, images = m["wall_reflection_coefficient"], m["wall_reflection_images"]  # NaN fails
+    assert images >= 0.5
+    assert 0.8 * images <= wall <= 1.25 * images
+    assert m["reflection_coefficient"] <= 0.1 * wall
 
 
 @pytest.mark.slow
@@ -310,8 +325,9 @@ def test_still_basin_two_open_lines():
 @pytest.mark.slow
 def test_still_basin_open_lines_damp_a_perturbation():
     """The same basin with random velocities of 1 mm/s at t = 0: the open lines neither
-    drain nor fill it and the disturbance dies out (measured: level within 0.36 mm,
-    largest speed 3.3e-3 -> 1.6e-6 m/s over 100 s, volume change 0)."""
+    drain nor fill it and the disturbance dies out (measured with the 2D default
+    numerics.edge_noise = 0.001: level within 0.36 mm, largest speed 3.3e-3 -> 2.3e-6 m/s
+    over 100 s, volume change 0; with edge_noise = 0 the basin blows up after 80 s)."""
     sim = Simulation(resolve("reflection-2d", {"params.case": "still"}).scene)
     w = sim.water
     w.v += 1e-3 * np.random.default_rng(1).standard_normal(w.v.shape)
@@ -333,3 +349,23 @@ def test_inflow_normal_flow():
     assert m["depth_error_rel"] <= 0.02
     assert m["discharge_error_rel"] <= 0.02
     assert m["volume_budget_error_rel"] <= 1e-12
+
+
+def test_soil_leaves_through_an_open_line():
+    """A Coulomb layer sliding down a 30 deg slope (sliding-layer) past an open line at
+    x = 24 m: the soil front leaves (removal, its edge a free front), nothing is left
+    beyond the line and the soil volume budget is exact."""
+    from parsph.scene_io import scene_from_dict
+    from parsph.scenes import registry
+
+    b = registry()["sliding-layer"]
+    d = b.scene_dict(b.params({"t_end": 3.0, "spacing": 0.05}))
+    d["open"] = [{"points": [[24.0]], "level": -100.0}]  # far below: no water, soil only
+    sim = Simulation(scene_from_dict(d))
+    v0 = sim.volume0["soil"]
+    while sim.t < 3.0:
+        sim.step(3.0)
+    out, inn = sim.open_volumes("soil")
+    assert inn == 0.0 and out > 0.05 * v0
+    assert np.all(sim.soil.x[:, 0] <= 24.0) and np.all(np.isfinite(sim.soil.v))
+    assert abs(sim.volume("soil") + out - v0) <= 1e-12 * v0

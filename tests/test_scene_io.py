@@ -6,7 +6,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from parsph.scene import Gauge, Numerics, Output, Region, SceneError, Terrain, Wall
+from parsph.scene import EDGE_NOISE, Gauge, Numerics, Output, Region, SceneError, Terrain, Wall
 from parsph.scene_io import (
     apply_overrides,
     load_scene,
@@ -102,7 +102,7 @@ def test_load_lake_text():
     )
     assert s.walls == (Wall(points=((0.0,),)),)
     assert s.gauges == (Gauge(name="G1", position=(12.0,)),)
-    assert s.numerics == Numerics(cfl=0.3)
+    assert s.numerics == Numerics(cfl=0.3, edge_noise=0.0)  # the 1D default
     assert s.output == Output(every=1.0, vtk=True)
     assert s.params == {"emerged": False, "note": "hello"}
     assert s.source == LAKE
@@ -160,6 +160,17 @@ def test_2d_scene():
     assert s.gauges[1] == Gauge(name="G2", position=(1.0, 1.0))
     assert s.walls[0].points[1] == (10.0, 0.0)
     assert s.source == ""
+
+
+def test_edge_noise_default_depends_on_the_dimension():
+    """On in 2D (lattice disorder feeds a growing mode of a lake at rest), off in 1D."""
+    assert scene_from_dict(D2).numerics.edge_noise == EDGE_NOISE[2] > 0.0
+    assert load_scene(LAKE).numerics.edge_noise == EDGE_NOISE[1] == 0.0
+    given = scene_from_dict({**D2, "numerics": {"edge_noise": 0.0}})
+    assert given.numerics.edge_noise == 0.0
+    assert Numerics().edge_noise is None and Numerics().for_dim(2).edge_noise == EDGE_NOISE[2]
+    with pytest.raises(SceneError, match="numerics.edge_noise"):
+        scene_from_dict({**D2, "numerics": {"edge_noise": -1.0}})
 
 
 def test_roundtrip_writer(tmp_path):

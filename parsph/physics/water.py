@@ -278,18 +278,21 @@ def edge_drop(
     water stays still and Thacker's planar surface slides without its thin
     edge being squeezed.
 
-    With ``noise`` :math:`\\epsilon_0 > 0` (``numerics.edge_noise``, default 0:
-    off) only a kernel that lacks part of its support counts as an edge: the
-    drop is weighted by :math:`\\mathrm{clip}((|D_i| l_i - \\epsilon_0)/\\epsilon_0, 0, 1)`,
+    With ``noise`` :math:`\\epsilon_0 > 0` (``numerics.edge_noise``: by default
+    0.001 in 2D, 0 in 1D) only a kernel that lacks part of its support counts as
+    an edge: the drop is weighted by
+    :math:`\\mathrm{clip}((|D_i| l_i - \\epsilon_0)/\\epsilon_0, 0, 1)`,
     so the small deficit of a slightly disordered lattice inside the water
     feels nothing.  On the seeding lattice :math:`|D| l` = 0.58 for the edge
     row and 0.07-0.08 for the next one (1D and 2D).  The force
     :math:`-g h_i D_i` on lattice disorder inside the water feeds a growing mode
     of a lake at rest in the corrected forms (2D basin, dx = 0.2 m, walls or
-    open lines: a 1e-6 m/s perturbation grows to 1 mm in 30 s; with
-    :math:`\\epsilon_0` = 0.005 it decays).  It also keeps thin sloping flows
-    ordered: with :math:`\\epsilon_0` = 0.005 the Lituya run-up falls from 455 to
-    245 m, so it is off by default (CHANGELOG, known gaps).
+    open lines: a 1e-6 m/s perturbation grows to 1 mm in 30 s and to 53 mm at
+    100 s, one of 1 mm/s blows up after 80 s; with :math:`\\epsilon_0` = 0.001
+    both decay).  In 1D the particles keep their order and a disturbed lake at
+    rest comes back to rest without it, and the force keeps thin sloping flows
+    ordered (Lituya run-up 455 m, 287 m with :math:`\\epsilon_0` = 0.001), so the
+    1D default is 0 (:class:`parsph.scene.Numerics`, CHANGELOG).
     """
     norm = np.sqrt(np.sum(deficit**2, axis=1))
     safe = np.where(norm > 0.0, norm, 1.0)

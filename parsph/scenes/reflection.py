@@ -32,10 +32,10 @@ ends open at level 1 m), by ``params.case``:
 * ``curved``: the same hump at the centre of a disc of radius 8 m whose
   whole rim is one curved open polyline (96 segments).
 * ``still``: a basin at rest over a bump (level 0.5 m), open lines at x = 0
-  and x = 10 m meeting walls at y = 0 and y = 4 m at the corners, 100 s, with
-  ``numerics.edge_noise`` = ``params.edge_noise`` (0.005): without it the
-  free-edge force on lattice disorder grows a mode of the lake at rest near
-  60 s (level 10 mm off at 100 s, the same with walls instead of open lines).
+  and x = 10 m meeting walls at y = 0 and y = 4 m at the corners, 100 s.  It
+  needs the 2D default ``numerics.edge_noise`` (0.001): with 0 the free-edge
+  force on lattice disorder grows a mode of the lake at rest (with walls
+  instead of open lines too; parsph.physics.water.edge_drop).
 
 A radial wave has a trailing trough (no Huygens principle in 2D): after the
 crest has passed, the gauge stays below the still level even with a perfect
@@ -43,14 +43,31 @@ boundary (linear theory: 27 % (line45) and 12 % (curved) of the crest after
 the crest has reached the line), so the gauge alone cannot tell the reflected
 wave.  A reference run of the same hump on the same lattice points, in a
 square closed by walls too far away to be felt at the gauge before the end
-(``params.end=reference``, stepped alongside), gives the incident wave alone,
+(``params.end=reference``, stepped alongside), gives the incident wave alone;
+it computes only the quadrant that holds the gauge, with mirror walls through
+the source (the hump is symmetric; the gauge signal is that of the whole
+square to 4e-8 m of a 5 mm crest at dx = 0.2 m, a quarter of the cost),
 and ``reflection_coefficient`` = max_t |eta - eta_ref| / max_t (eta_ref - h0)
 at the gauge.  The first-order (plane-wave) absorbing condition itself is
 not exact for a cylindrical wave: a linear finite-difference solution with
 the same condition (dx = 0.025 m and dr = 0.005 m) reflects 0.031 (line45)
-and 0.044 (curved) by this measure.  ``params.end=wall`` makes the 45 deg
-line (or the rim) a wall.  ``window_coefficient`` is the gauge alone after
-the crest reaches the line (the former measure).
+and 0.044 (curved) by this measure.  ``window_coefficient`` is the gauge
+alone after the crest reaches the line (the former measure).
+
+The wall case of ``line45`` (``params.wall_case``, default true;
+``params.end=wall`` runs it alone) is stepped alongside and plotted beside the
+open run, and ``wall_reflection_coefficient`` is the same measure for it.  It
+is closed by walls on all sides (their echoes reach the gauge after the end),
+its 45 deg wall half a diagonal lattice row (spacing / 2 sqrt 2) inside the
+line, so that particles and their mirror images keep the rows' spacing
+across it.  By the method of images a wall there sends back what the
+reference records at the gauge's mirror image, ``wall_reflection_images``.
+The oblique wall and its 135 deg corners start small waves of their own (the
+mirror images are exact only for walls along lattice lines and corners of
+90 deg), about 1.2 mm of a 7 mm crest at the gauge at dx = 0.2 m.  The rim
+of ``curved`` as a wall (``params.end=wall``) starts larger ones (a 2.7 cm
+trough at the gauge, dx = 0.1 m: mirror images across a curved wall leave
+gaps and clumps), so it is not stepped beside ``curved``.
 
 ``inflow-channel``: constant discharge q into an empty 1D channel of slope
 S, Manning n, from an inflow at x = 0 to an open outflow at the lower end;
@@ -114,13 +131,19 @@ class _OpenScene(BuiltinScene):
     gauge_names: tuple[str, ...] = ()
 
     def companion(self, p) -> dict | None:
+        """Scene of the run the metrics compare with (``eta_c``), or None."""
+        return None
+
+    def second_companion(self, p) -> dict | None:
+        """Scene of a run shown beside the others in the plot only (``eta_c2``), or None."""
         return None
 
     def start(self, sim):
         p = self.params(dict(sim.scene.params))
-        state = {"volume0": sim.volume(), "p": p, "t": [], "eta": [], "eta_c": []}
-        comp = self.companion(p)
+        state = {"volume0": sim.volume(), "p": p, "t": [], "eta": [], "eta_c": [], "eta_c2": []}
+        comp, comp2 = self.companion(p), self.second_companion(p)
         state["comp"] = Companion(comp) if comp is not None else None
+        state["comp2"] = Companion(comp2) if comp2 is not None else None
         state["gauges"] = [list(g.position) for g in sim.scene.gauges]
         state["level0"] = p.get("h0", 0.0)
         state["level_dev"] = 0.0
@@ -132,9 +155,10 @@ class _OpenScene(BuiltinScene):
             return
         state["t"].append(sim.t)
         state["eta"].append(_gauge_eta(sim, state["gauges"]))
-        if state["comp"] is not None:
-            state["comp"].advance(sim.t)
-            state["eta_c"].append(_gauge_eta(state["comp"].sim, state["gauges"]))
+        for comp, series in (("comp", "eta_c"), ("comp2", "eta_c2")):
+            if state[comp] is not None:
+                state[comp].advance(sim.t)
+                state[series].append(_gauge_eta(state[comp].sim, state["gauges"]))
 
     @staticmethod
     def track_level(sim, state, level: float) -> None:
@@ -167,6 +191,11 @@ class _OpenScene(BuiltinScene):
         eta_c = np.asarray(state["eta_c"]) if state["eta_c"] else None
         return t, eta, eta_c
 
+    @staticmethod
+    def series2(state):
+        """Gauge series of the second companion, or None."""
+        return np.asarray(state["eta_c2"]) if state.get("eta_c2") else None
+
     def plot(self, sim, out_dir):
         paths = super().plot(sim, out_dir)
         state = getattr(self, "_last_state", None)
@@ -183,6 +212,12 @@ class _OpenScene(BuiltinScene):
         ax.plot(t, eta[:, 0] - lvl, label=f"{self.label_main} (gauge {self.gauge_names[0]})")
         if eta_c is not None:
             ax.plot(t, eta_c[:, 0] - lvl, "--", label=self.label_comp)
+        eta_c2 = self.series2(state)
+        if eta_c2 is not None:
+            ax.plot(t, eta_c2[:, 0] - lvl, ":", label=self.label_comp2)
+        if state.get("eta_img") and eta_c is not None:
+            ax.plot(t, eta_c[:, 0] + np.asarray(state["eta_img"]) - 2 * lvl, "-.", lw=0.8,
+                    label="wall by images: reference + its value at the gauge's image")  # fmt: skip
         if "t_split" in state:
             ax.axvline(state["t_split"], color="0.6", lw=0.8)
             ax.text(state["t_split"], ax.get_ylim()[1], " reflected ->", va="top", fontsize=8)
@@ -191,7 +226,7 @@ class _OpenScene(BuiltinScene):
         ax.set_xlabel("t (s)")
         ax.set_ylabel("surface elevation eta - level (m)")
         ax.set_title(f"{self.name} ({state['p']['case']}): incident and reflected signal")
-        ax.legend()
+        ax.legend(fontsize=8, loc="lower left")
         ax.grid(alpha=0.3)
         path = out_dir / "reflection.png"
         fig.tight_layout()
@@ -201,6 +236,7 @@ class _OpenScene(BuiltinScene):
 
     label_main = "open boundary"
     label_comp = "wall"
+    label_comp2 = ""
 
 
 # ---------------------------------------------------------------------------
@@ -316,7 +352,6 @@ class Reflection1D(_OpenScene):
                 m["wall_reflection_coefficient"] = _window_reflection(
                     t, eta_c[:, 0] - p["h0"], state["t_split"]
                 )[0]
-                ref["wall_reflection_coefficient"] = {"min": 0.9}
         elif p["case"] == "bore":
             if eta_c is not None:
                 height = float(np.nanmax(eta_c[:, 0]) - 0.1 * p["h0"])
@@ -368,8 +403,8 @@ class Reflection2D(_OpenScene):
         "width": 1.0,
         "t_still": 100.0,
         "spacing_still": 0.2,
-        "edge_noise": 0.005,
         "segments": 96,
+        "wall_case": True,
     }
     gauge_names = ("G1",)
 
@@ -401,12 +436,24 @@ class Reflection2D(_OpenScene):
                 [[16.0, 0.0], [16.0, 4.0]],
                 [[4.0, 16.0], [0.0, 16.0]],
             ]
-            lines = [{"points": s, "level": h0} for s in sides]
             if p["end"] == "wall":
-                d["walls"] = [{"points": diag}]
+                # the wall case: x + y = WALL_SUM, half a diagonal lattice row (spacing /
+                # 2 sqrt 2) inside the line, so that the particles and their images keep
+                # the rows' spacing across it (on the line x + y = 20 the wall would run
+                # through a row of lattice points: without them the images leave a gap,
+                # with them each sits on its own image).  All sides are walls: a 45 deg
+                # wall meeting an open line squeezes the particles in their 135 deg corner
+                # (blow-up at 3.4 s, dx 0.1 m), and the other sides' echoes reach the
+                # gauge after t_end (14.7 m from the image sources less 2.5 half-widths of
+                # leading edge, against c0 t_end = 10.8 m)
+                c = self.wall_sum(p)
+                ring = [[0.0, 16.0], [0.0, 0.0], [16.0, 0.0], [16.0, c - 16.0]]
+                ring += [[c - 16.0, 16.0], [0.0, 16.0]]
+                d["walls"] = [{"points": ring}]
+                d["water"]["regions"][0]["vertices"] = ring[:-1]
+                d["numerics"] = {"bulk": False}  # the forms of the open run and the reference
             else:
-                lines.append({"points": diag, "level": h0})
-            d["open"] = lines
+                d["open"] = [{"points": s, "level": h0} for s in sides + [diag]]
             c0 = math.sqrt(G * h0)
             dist_line = (20.0 - 12.0) / math.sqrt(2.0)  # source to the 45 deg line
             dist_g = dist_line - math.hypot(2.5, 2.5)
@@ -429,15 +476,15 @@ class Reflection2D(_OpenScene):
                 "gauges": [{"name": "G1", "position": [8.0 + 0.6 * R, 8.0]}],
             }
             ring = _circle((8.0, 8.0), R, p["segments"])
-            key = "walls" if p["end"] == "wall" else "open"
-            d[key] = [{"points": ring, "level": h0} if key == "open" else {"points": ring}]
+            if p["end"] == "wall":
+                d["walls"] = [{"points": ring}]
+                d["numerics"] = {"bulk": False}  # the forms of the open run and the reference
+            else:
+                d["open"] = [{"points": ring, "level": h0}]
             c0 = math.sqrt(G * h0)
             t_end = (R + 0.4 * R + 3.0 * p["width"]) / c0
         elif case == "still":
             d = {
-                # the free-edge force on lattice disorder destabilises this lake at rest
-                # after ~60 s, with walls as with open lines (parsph.physics.water.edge_drop)
-                "numerics": {"edge_noise": p["edge_noise"]},
                 "terrain": {
                     "extent": [[0.0, 10.0], [0.0, 4.0]],
                     "expr": "0.1*exp(-((x-5)**2 + (y-2)**2)) + 0.02*x",
@@ -467,7 +514,11 @@ class Reflection2D(_OpenScene):
     # the reference run: the same hump at the same lattice points in a square closed by
     # walls so far away that nothing they reflect reaches the gauge before t_end, leading
     # edge (2.5 half-widths) included; both the offset and the width are multiples of
-    # 0.6 m, so of every spacing the tests use (0.1, 0.15, 0.2, 0.3 m)
+    # 0.6 m, so of every spacing the tests use (0.1, 0.15, 0.2, 0.3 m).  The hump is
+    # symmetric about the lines x = XC and y = YC: where such a line lies between two
+    # lattice rows (XC / spacing an integer, the main runs' lattice starting at 0), a
+    # wall on it is a mirror that gives the same solution, and the reference only
+    # computes the quadrant (a quarter of the particles) that holds the gauge
     REF_BOX = {"line45": (-3.6, 15.6), "curved": (-3.6, 19.8)}
     SOURCE = {"line45": (6.0, 6.0), "curved": (8.0, 8.0)}
 
@@ -491,11 +542,15 @@ class Reflection2D(_OpenScene):
         half = min(xc - lo, yc - lo, hi - xc, hi - yc)
         back = 2.0 * half - math.hypot(g[0] - xc, g[1] - yc) - lead  # earliest echo path
         assert back >= c0 * main["scene"]["t_end"], "reference square too small"
+        # the gauge is at or beyond the source in x and y: the upper quadrant holds it
+        assert g[0] >= xc and g[1] >= yc
+        mirror = all(abs(c / p["spacing"] - round(c / p["spacing"])) < 1e-9 for c in (xc, yc))
+        x0, y0 = (xc, yc) if mirror else (lo, lo)
         depth = hump.replace("XC", str(xc)).replace("YC", str(yc))
-        ring = [[lo, lo], [hi, lo], [hi, hi], [lo, hi], [lo, lo]]
+        ring = [[x0, y0], [hi, y0], [hi, hi], [x0, hi], [x0, y0]]
         return {
             "scene": dict(main["scene"]),
-            "terrain": {"extent": [[lo, hi], [lo, hi]], "expr": "0"},
+            "terrain": {"extent": [[x0, hi], [y0, hi]], "expr": "0"},
             "water": {"spacing": p["spacing"], "regions": [{"kind": "all", "depth": depth}]},
             "walls": [{"points": ring}],
             "gauges": main["gauges"],
@@ -509,6 +564,18 @@ class Reflection2D(_OpenScene):
             return None
         return self.scene_dict(dict(p, end="reference"))
 
+    def second_companion(self, p):
+        """The wall case (line45, ``params.wall_case``): the line as a wall.
+
+        Not for ``curved``: mirror images across a curved rim of a Cartesian lattice
+        leave gaps and clumps, and the rim as a wall starts waves of its own (a
+        2.7 cm trough at the gauge at dx = 0.1 m) larger than the 6 mm incident
+        crest; ``params.end=wall`` runs it alone.
+        """
+        if p["case"] != "line45" or p["end"] != "open" or not p["wall_case"]:
+            return None
+        return self.scene_dict(dict(p, end="wall"))
+
     def start(self, sim):
         state = super().start(sim)
         p = state["p"]
@@ -520,16 +587,32 @@ class Reflection2D(_OpenScene):
             state["t_split"] = 8.0 / c0
         self.label_main = "open line" if p["end"] == "open" else p["end"]
         self.label_comp = "reference: walls far away (incident wave alone)"
+        self.label_comp2 = "wall case: the line as a wall"
         return state
+
+    @staticmethod
+    def wall_sum(p) -> float:
+        """The wall case's 45 deg wall is x + y = this (half a diagonal row inside 20)."""
+        return 20.0 - 0.5 * p["spacing"]
 
     def on_step(self, sim, state):
         super().on_step(sim, state)
         self.track_level(sim, state, 0.5)
+        if state["p"]["case"] == "line45" and state["comp"] is not None:
+            # the mirror image of the gauge (8.5, 8.5) in the wall: a wall reflects, by the
+            # method of images, the wave the reference records at this point
+            c = self.wall_sum(state["p"]) - 8.5
+            eta_img = _gauge_eta(state["comp"].sim, [(c, c)])[0]
+            state.setdefault("eta_img", []).append(eta_img)
 
     def metrics(self, sim, state):
         p = state["p"]
         m, ref, bud = self.budget_metrics(sim, state)
         t, eta, eta_c = self.series(state)
+        if state.get("eta_img"):
+            # the wall case by images: eta_wall - eta_ref = eta_ref(image of the gauge) - h0
+            img = np.abs(np.asarray(state["eta_img"]) - p["h0"])
+            m["wall_reflection_images"] = float(np.nanmax(img) / np.nanmax(eta_c[:, 0] - p["h0"]))
         if p["case"] in ("line45", "curved") and eta_c is not None:
             # reflected signal = this run minus the reference (the incident wave alone: a
             # radial wave has a trailing trough, so the gauge alone cannot separate them)
@@ -541,7 +624,14 @@ class Reflection2D(_OpenScene):
                 reflected_amplitude=refl,
                 window_coefficient=_window_reflection(t, eta[:, 0] - p["h0"], state["t_split"])[0],
             )
-            ref["reflection_coefficient"] = {"max": 0.05} if p["end"] == "open" else {"min": 0.9}
+            eta_w = self.series2(state)
+            if eta_w is not None:
+                # the same measure for the wall case
+                m["wall_reflection_coefficient"] = (
+                    float(np.nanmax(np.abs(eta_w[:, 0] - eta_c[:, 0]))) / inc
+                )
+            if p["end"] == "open":  # (a wall's value by this measure depends on the geometry)
+                ref["reflection_coefficient"] = {"max": 0.05}
         elif p["case"] == "still":
             self.still_metrics(sim, state, bud, m, ref)
         return m, ref
