@@ -437,7 +437,7 @@ class Reflection2D(_OpenScene):
                 [[4.0, 16.0], [0.0, 16.0]],
             ]
             if p["end"] == "wall":
-                # the wall case: x + y = WALL_SUM, half a diagonal lattice row (spacing /
+                # the wall case: x + y = wall_sum(p), half a diagonal lattice row (spacing /
                 # 2 sqrt 2) inside the line, so that the particles and their images keep
                 # the rows' spacing across it (on the line x + y = 20 the wall would run
                 # through a row of lattice points: without them the images leave a gap,
