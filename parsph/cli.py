@@ -179,6 +179,9 @@ def _run(args) -> int:
                     resolved = resolve_checkpoint(restart, resolved.scene.t_end)
                 elif seam.is_root:
                     print(f"parsph: no checkpoint in {out}, starting at t = 0", file=sys.stderr)
+        from parsph.simulation import check_ranks
+
+        check_ranks(resolved.scene, seam.size)  # every rank decides alike: no abort needed
     except (SceneError, ValueError, CheckpointError) as err:
         return _error(seam, err)
     if restart is not None and seam.is_root:

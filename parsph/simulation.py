@@ -108,6 +108,18 @@ class _SoilTop:
         return self.sim.terrain.elevation(p) + self.sim.soil_depth_at(p, self.ws)
 
 
+def check_ranks(scene: Scene, ranks: int) -> None:
+    """Raise ValueError if ``scene`` cannot run on ``ranks`` MPI ranks in this release.
+
+    Called by :class:`Simulation` and, before anything is written, by ``parsph run``.
+    """
+    if scene.inflow and ranks > 1:
+        raise ValueError(
+            "inflow lines run on one MPI rank only in this release (the inflow state is "
+            "not yet shared between strips); run without mpiexec"
+        )
+
+
 class Simulation:
     """A scene made runnable.  ``seam`` is the parallel seam (serial by default)."""
 
@@ -178,11 +190,7 @@ class Simulation:
         the soil's let particles out (removal only, its edge stays a free front)."""
         if not (scene.open or scene.inflow):
             return {}
-        if scene.inflow and self.seam.size > 1:
-            raise ValueError(
-                "inflow lines run on one MPI rank only in this release (the inflow state is "
-                "not yet shared between strips); run without mpiexec"
-            )
+        check_ranks(scene, self.seam.size)
         out = {}
         args = (self.dim, self.extent, self.elevation_clamped, self.g)
         if self.water is not None:

@@ -72,6 +72,22 @@ def test_cli_under_mpi_gives_the_serial_result_once(tmp_path, capsys):
         assert s["steps"] == ref["steps"]
 
 
+@pytest.mark.mpi(min_size=2)
+def test_cli_inflow_under_mpi_is_a_clean_error(tmp_path, capsys):
+    """Inflow lines run on one rank only: ``mpiexec -n 2 parsph run inflow-channel`` ends
+    with the reason on stderr and exit code 2 on every rank, no traceback, no output."""
+    from mpi4py import MPI
+
+    from parsph.cli import main
+
+    out = MPI.COMM_WORLD.bcast(str(tmp_path / "inflow") if MPI.COMM_WORLD.rank == 0 else None)
+    assert main(["run", "inflow-channel", "--quiet", "--out", out]) == 2
+    err = capsys.readouterr().err
+    if MPI.COMM_WORLD.rank == 0:
+        assert "inflow lines run on one MPI rank only" in err and "Traceback" not in err
+    assert not Path(out).exists()
+
+
 def test_runs_with_no_mpi_library(monkeypatch, tmp_path):
     """The package imports and runs serially when mpi4py cannot be imported at all."""
     import sys
