@@ -138,6 +138,10 @@ class _OpenScene(BuiltinScene):
         """Scene of a run shown beside the others in the plot only (``eta_c2``), or None."""
         return None
 
+    def companion_points(self, p) -> list:
+        """Points sampled in the companion run besides the gauges (``eta_cx``)."""
+        return []
+
     def start(self, sim):
         p = self.params(dict(sim.scene.params))
         state = {"volume0": sim.volume(), "p": p, "t": [], "eta": [], "eta_c": [], "eta_c2": []}
@@ -145,6 +149,8 @@ class _OpenScene(BuiltinScene):
         state["comp"] = Companion(comp) if comp is not None else None
         state["comp2"] = Companion(comp2) if comp2 is not None else None
         state["gauges"] = [list(g.position) for g in sim.scene.gauges]
+        state["comp_points"] = [list(q) for q in self.companion_points(p)]
+        state["eta_cx"] = []
         state["level0"] = p.get("h0", 0.0)
         state["level_dev"] = 0.0
         self.on_step(sim, state)
@@ -155,10 +161,15 @@ class _OpenScene(BuiltinScene):
             return
         state["t"].append(sim.t)
         state["eta"].append(_gauge_eta(sim, state["gauges"]))
+        ng = len(state["gauges"])
         for comp, series in (("comp", "eta_c"), ("comp2", "eta_c2")):
             if state[comp] is not None:
                 state[comp].advance(sim.t)
-                state[series].append(_gauge_eta(state[comp].sim, state["gauges"]))
+                extra = state["comp_points"] if comp == "comp" else []
+                values = _gauge_eta(state[comp].sim, state["gauges"] + extra)  # one search
+                state[series].append(values[:ng])
+                if extra:
+                    state["eta_cx"].append(values[ng:])
 
     @staticmethod
     def track_level(sim, state, level: float) -> None:
@@ -215,8 +226,8 @@ class _OpenScene(BuiltinScene):
         eta_c2 = self.series2(state)
         if eta_c2 is not None:
             ax.plot(t, eta_c2[:, 0] - lvl, ":", label=self.label_comp2)
-        if state.get("eta_img") and eta_c is not None:
-            ax.plot(t, eta_c[:, 0] + np.asarray(state["eta_img"]) - 2 * lvl, "-.", lw=0.8,
+        if state.get("eta_cx") and eta_c is not None:
+            ax.plot(t, eta_c[:, 0] + np.asarray(state["eta_cx"])[:, 0] - 2 * lvl, "-.", lw=0.8,
                     label="wall by images: reference + its value at the gauge's image")  # fmt: skip
         if "t_split" in state:
             ax.axvline(state["t_split"], color="0.6", lw=0.8)
@@ -595,23 +606,25 @@ class Reflection2D(_OpenScene):
         """The wall case's 45 deg wall is x + y = this (half a diagonal row inside 20)."""
         return 20.0 - 0.5 * p["spacing"]
 
+    def companion_points(self, p) -> list:
+        """line45: the mirror image of the gauge (8.5, 8.5) in the wall case's wall, where
+        the reference records what a wall sends back by the method of images."""
+        if p["case"] != "line45" or p["end"] == "reference":
+            return []
+        c = self.wall_sum(p) - 8.5
+        return [(c, c)]
+
     def on_step(self, sim, state):
         super().on_step(sim, state)
         self.track_level(sim, state, 0.5)
-        if state["p"]["case"] == "line45" and state["comp"] is not None:
-            # the mirror image of the gauge (8.5, 8.5) in the wall: a wall reflects, by the
-            # method of images, the wave the reference records at this point
-            c = self.wall_sum(state["p"]) - 8.5
-            eta_img = _gauge_eta(state["comp"].sim, [(c, c)])[0]
-            state.setdefault("eta_img", []).append(eta_img)
 
     def metrics(self, sim, state):
         p = state["p"]
         m, ref, bud = self.budget_metrics(sim, state)
         t, eta, eta_c = self.series(state)
-        if state.get("eta_img"):
+        if state.get("eta_cx"):
             # the wall case by images: eta_wall - eta_ref = eta_ref(image of the gauge) - h0
-            img = np.abs(np.asarray(state["eta_img"]) - p["h0"])
+            img = np.abs(np.asarray(state["eta_cx"])[:, 0] - p["h0"])
             m["wall_reflection_images"] = float(np.nanmax(img) / np.nanmax(eta_c[:, 0] - p["h0"]))
         if p["case"] in ("line45", "curved") and eta_c is not None:
             # reflected signal = this run minus the reference (the incident wave alone: a
