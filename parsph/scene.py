@@ -112,6 +112,12 @@ class SoilLayer:
 
     ``drag`` is the interfacial drag coefficient m_f (dimensionless) between
     soil and water; 0 (the default, as in the seed) switches it off.
+    ``curvature`` (default off) lets the bed's curvature push on the soil: the
+    bed carries gravity :math:`g + v^T H v` in the momentum and the basal
+    friction (:func:`parsph.physics.soil.effective_gravity`) on a bed averaged
+    over one smoothing length; off, a soil layer keeps its horizontal velocity
+    over a change of slope, which gains energy where the bed steepens (README,
+    "Slopes").
     """
 
     spacing: float
@@ -119,6 +125,7 @@ class SoilLayer:
     density: float = 2000.0
     rheology: Rheology = field(default_factory=Rheology)
     drag: float = 0.0
+    curvature: bool = False
 
 
 @dataclass(frozen=True)

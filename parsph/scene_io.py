@@ -41,6 +41,7 @@ File layout
     spacing = 0.01          #   of [water] and [soil] is required
     density = 2000.0        # optional, > 0 (kg/m^3)
     drag = 0.0              # optional interfacial drag coefficient m_f, >= 0
+    curvature = false       # optional: the bed's curvature pushes on the soil
     [soil.rheology]         # optional, default Coulomb with delta = 30 deg
     law = "coulomb"         # coulomb | quadratic | voellmy | newtonian | bingham
     delta = 20.0            # coulomb, quadratic: basal friction angle (deg)
@@ -148,7 +149,7 @@ _TREATMENTS = ("absorbing", "outflow")
 _SCENE_KEYS = ("name", "dim", "t_end")
 _TERRAIN_KEYS = ("extent", "expr", "dem")
 _WATER_KEYS = ("spacing", "manning", "density", "regions")
-_SOIL_KEYS = ("spacing", "density", "drag", "rheology", "regions")
+_SOIL_KEYS = ("spacing", "density", "drag", "curvature", "rheology", "regions")
 _REGION_KINDS = ("box", "polygon", "circle", "all", "raster")
 _KIND_KEYS = {
     "box": ("lo", "hi"),
@@ -585,6 +586,8 @@ def _parse_soil(
         kw["density"] = _positive(st["density"], "soil.density")
     if "drag" in st:
         kw["drag"] = _nonneg(st["drag"], "soil.drag")
+    if "curvature" in st:
+        kw["curvature"] = _bool(st["curvature"], "soil.curvature")
     return SoilLayer(**kw)
 
 
@@ -1031,7 +1034,13 @@ def scene_to_toml(scene: Scene) -> str:
             parts += _section("[[water.regions]]", dataclasses.asdict(r))
     if scene.soil is not None:
         so, rh = scene.soil, scene.soil.rheology
-        parts += _section("[soil]", {"spacing": so.spacing, "density": so.density, "drag": so.drag})
+        parts += _section(
+            "[soil]",
+            {
+                "spacing": so.spacing, "density": so.density, "drag": so.drag,
+                "curvature": so.curvature,
+            },
+        )  # fmt: skip
         used = ("law", "pore_pressure", *RHEOLOGY_PARAMS[rh.law])
         used += ("bingham",) if rh.law == "bingham" else ()
         parts += _section("[soil.rheology]", {k: getattr(rh, k) for k in used})

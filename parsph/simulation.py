@@ -159,6 +159,8 @@ class Simulation:
         self.manning = scene.water.manning if scene.water is not None else 0.0
         self.r = scene.water.density / scene.soil.density if self.coupled else 0.0
         self.drag = scene.soil.drag if self.coupled else 0.0
+        self.curvature = self.soil is not None and scene.soil.curvature
+        self.bed_scale = self.num.l_factor * scene.soil.spacing if self.curvature else 0.0
         self.open = self._open_boundaries(scene, base_dir)
         # the conservative bulk and the open-line ghosts do not mix yet (README, known gaps):
         # with open lines the water uses the corrected forms everywhere; numerics.bulk =
@@ -218,6 +220,8 @@ class Simulation:
             ops += [f"{name}.rates", f"{name}.edge_drop"]
         if self.coupled and self.drag > 0.0:
             ops.append("coupling.drag")
+        if self.curvature:
+            ops.append("soil.bed_curvature")
         if self.soil is not None:
             ops.append("soil.basal_friction")
         ops += ["walls.reflect"] if walls else []
@@ -242,10 +246,58 @@ class Simulation:
         hi = np.array([b for _, b in self.extent])
         return np.clip(x, lo, hi)
 
+    def bed_gradient(self, x: np.ndarray) -> np.ndarray:
+        """Gradient of the bed under the soil at ``x``, shape (n, dim).
+
+        With ``soil.curvature`` on, the bed the soil follows is the terrain averaged
+        over :math:`\\pm s` along each axis (``bed_scale`` s, one smoothing length
+        on the soil's lattice): its gradient is the central difference of Z, and
+        :meth:`bed_vhv` its curvature, so a kink of the terrain is a bend of radius
+        about s that slope, curvature and energy see alike.
+        """
+        n = len(x)
+        if not self.curvature:
+            return np.asarray(self.terrain.gradient(self._clamp(x))).reshape(n, self.dim)
+        out = np.empty((n, self.dim))
+        for a in range(self.dim):
+            xp, xm, span = self._pm(x, a)
+            out[:, a] = (self.terrain.elevation(xp) - self.terrain.elevation(xm)) / span
+        return out
+
+    def _pm(self, x: np.ndarray, a: int):
+        """x +- bed_scale along axis ``a`` (clamped to the extent) and their distance."""
+        step = np.zeros_like(x)
+        step[:, a] = self.bed_scale
+        xp, xm = self._clamp(x + step), self._clamp(x - step)
+        span = xp[:, a] - xm[:, a]
+        return xp, xm, np.where(span > 0.0, span, np.inf)  # no span (off the extent): flat
+
     def cos2(self, x: np.ndarray) -> np.ndarray:
-        """:math:`\\cos^2\\theta = 1/(1 + |\\nabla Z|^2)` of the bed at ``x``."""
-        gz = np.asarray(self.terrain.gradient(self._clamp(x))).reshape(len(x), self.dim)
-        return 1.0 / (1.0 + np.sum(gz**2, axis=1))
+        """:math:`\\cos^2\\theta = 1/(1 + |\\nabla Z|^2)` of the bed under the soil at ``x``."""
+        return 1.0 / (1.0 + np.sum(self.bed_gradient(x) ** 2, axis=1))
+
+    def bed_vhv(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:math:`v^T H v` of the soil's bed at ``x``, :math:`H` its Hessian.
+
+        :math:`H_{ab} = \\partial_a G_b` of the averaged gradient G of
+        :meth:`bed_gradient`: the difference of the terrain's gradient at
+        :math:`x \\pm s e_b` over 2s.  Across a kink its integral, the change of
+        slope, is exact.
+        """
+        n = len(x)
+        out = np.zeros(n)
+        for b in range(self.dim):
+            xp, xm, span = self._pm(x, b)
+            gp = np.asarray(self.terrain.gradient(xp)).reshape(n, self.dim)
+            gm = np.asarray(self.terrain.gradient(xm)).reshape(n, self.dim)
+            col = (gp - gm) / span[:, None]
+            out += v[:, b] * np.sum(col * v, axis=1)
+        return out
+
+    def soil_gravity(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Gravity normal to the bed at soil particles, with the bed's curvature
+        (:func:`parsph.physics.soil.effective_gravity`)."""
+        return soil.effective_gravity(self.g, self.bed_vhv(x, v))
 
     def reach(self, name: str, h) -> float:
         """Largest pair reach :math:`2 \\max l` of layer ``name`` at depths ``h``, global."""
@@ -470,8 +522,12 @@ class Simulation:
         if name == "soil":
             k2 = np.asarray(cos2)[:, None]
             av = accel + self.g * grad_eta
-            gz = np.asarray(self.terrain.gradient(self._clamp(x))).reshape(n, self.dim)
+            gz = self.bed_gradient(x)
             accel = av - self.g * k2 * (k2 * (grad_eta + drop[:, None] * deficit) + (1 - k2) * gz)
+            if self.curvature:
+                # the bed's centripetal push: gravity normal to the bed is g + v^T H v
+                g_n = self.soil_gravity(x, wk.v[:n])
+                accel -= ((g_n - self.g) * k2[:, 0])[:, None] * gz
         elif not self.bulk:
             accel -= self.g * drop[:, None] * deficit
         else:
@@ -538,9 +594,12 @@ class Simulation:
         if self.soil is None:
             return
         x, v, h = state["soil"]
+        g_n = None
+        if self.curvature:
+            g_n = self.soil_gravity(x, v)
         soil.apply_rheology(
             self.scene.soil.rheology, v, h, self.cos2(x), self._submerged, dt, self.r,
-            self.scene.soil.density, self.g, self.num.depth_floor,
+            self.scene.soil.density, self.g, self.num.depth_floor, g_n,
         )  # fmt: skip
 
     def step(self, t_stop: float | None = None) -> float:

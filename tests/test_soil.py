@@ -298,3 +298,67 @@ def test_stiff_bingham_layer_reaches_its_exact_uniform_flow_at_the_advective_ste
     mid = (x0 > 13.0) & (x0 < 17.0)
     w = sim.soil.v[mid, 0] / math.cos(th)
     assert np.abs(w / w_exact - 1).max() <= 1e-6
+
+
+def _curved(expr, dim=1, curvature=True):
+    ext = [[-5.0, 5.0]] * dim
+    return scene_from_dict(
+        {
+            "scene": {"name": "curved", "dim": dim, "t_end": 1.0},
+            "terrain": {"extent": ext, "expr": expr},
+            "soil": {
+                "spacing": 0.5,
+                "curvature": curvature,
+                "regions": [{"kind": "box", "lo": [-1.0] * dim, "hi": [1.0] * dim, "depth": 0.1}],
+            },
+        }
+    )
+
+
+def test_bed_curvature_is_exact_on_quadratic_beds():
+    """v^T H v of Z = (a x^2 + b y^2)/2 + c x y, and of a bowl in 1D, by the central
+    differences of :meth:`Simulation.bed_vhv` (exact for quadratics); slope and cos^2
+    follow the averaged bed, exact for quadratics too."""
+    from parsph.simulation import Simulation
+
+    rng = np.random.default_rng(3)
+    sim = Simulation(_curved("0.5*x*x", 1))
+    x = rng.uniform(-3, 3, (20, 1))
+    v = rng.normal(size=(20, 1))
+    assert np.allclose(sim.bed_vhv(x, v), v[:, 0] ** 2, rtol=1e-12, atol=1e-12)
+    assert np.allclose(sim.bed_gradient(x)[:, 0], x[:, 0], rtol=1e-12, atol=1e-12)
+    sim = Simulation(_curved("0.5*(0.3*x*x - 0.2*y*y) + 0.1*x*y", 2))
+    x = rng.uniform(-3, 3, (20, 2))
+    v = rng.normal(size=(20, 2))
+    H = np.array([[0.3, 0.1], [0.1, -0.2]])
+    assert np.allclose(sim.bed_vhv(x, v), np.einsum("ia,ab,ib->i", v, H, v), atol=1e-12)
+    k2 = 1.0 / (1.0 + np.sum((x @ H) ** 2, axis=1))
+    assert np.allclose(sim.cos2(x), k2, rtol=1e-12)
+
+
+def test_bed_curvature_off_by_default_and_listed_when_on():
+    from parsph.simulation import Simulation
+
+    assert not Simulation(_curved("0.5*x*x", 1, curvature=False)).curvature
+    sim = Simulation(_curved("0.5*x*x", 1))
+    assert "soil.bed_curvature" in sim.operators
+    assert soil.effective_gravity(9.81, np.array([-20.0, -9.81, 0.0, 5.0])).tolist() == [
+        0.0,
+        0.0,
+        9.81,
+        14.81,
+    ]
+
+
+def test_curvature_adds_the_centripetal_push_and_its_friction():
+    """A thin Coulomb layer moving at v through the bottom of a bowl Z = x^2 / (2R):
+    the bed carries g + v^2 / R, so friction decelerates it by tan(delta) (g + v^2/R)
+    instead of tan(delta) g (one implicit update at x = 0, where the slope is 0)."""
+    rh = Rheology("coulomb", delta=20.0)
+    R, v0, dt = 2.0, 3.0, 1e-3
+    g_n = soil.effective_gravity(9.81, np.array([v0**2 / R]))
+    v = np.array([[v0]])
+    soil.apply_rheology(rh, v, np.array([0.05]), np.ones(1), np.zeros(1, bool), dt, 0.5,
+                        2000.0, 9.81, 1e-6, g_n)  # fmt: skip
+    tan_d = math.tan(math.radians(20.0))
+    assert v[0, 0] == pytest.approx(v0 - dt * tan_d * (9.81 + v0**2 / R), rel=1e-12)

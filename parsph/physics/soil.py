@@ -9,10 +9,12 @@ deceleration is :math:`\\tau_b / (\\rho_s h)`.  The effective normal stress is
 
 .. math::
 
-    \\sigma' = \\rho_s g h \\cos^2\\theta \\,(1 - r\\,[\\text{submerged}])(1 - \\lambda),
+    \\sigma' = \\rho_s g_n h \\cos^2\\theta \\,(1 - r\\,[\\text{submerged}])(1 - \\lambda),
 
-so a Coulomb layer on a uniform slope accelerates along the slope at
-exactly :math:`g(\\sin\\theta - \\cos\\theta\\tan\\delta)`.
+with :math:`g_n = g` (or :math:`g + v^T H v` on a curved bed, with
+``soil.curvature``: :func:`effective_gravity`), so a Coulomb layer on a uniform
+slope accelerates along the slope at exactly
+:math:`g(\\sin\\theta - \\cos\\theta\\tan\\delta)`.
 
 Every law is written :math:`\\tau_b(w) \\ge 0` increasing in :math:`w` and applied
 implicitly in the along-slope speed,
@@ -113,12 +115,31 @@ def _solve_speed(w_star, m, dt, law, tau0, tau1, tau2, tau_y, mu, hn, chebyshev)
 
 @nb.njit(cache=True)
 def basal_update(
-    v, h, cos2, submerged, dt, law, delta, lam, mu_cf, mu, xi, tau_y, chebyshev, r, rho, g, floor
+    v,
+    h,
+    cos2,
+    submerged,
+    g_n,
+    dt,
+    law,
+    delta,
+    lam,
+    mu_cf,
+    mu,
+    xi,
+    tau_y,
+    chebyshev,
+    r,
+    rho,
+    g,
+    floor,
 ):
     """Implicit basal friction of the soil particles, in place on ``v`` (n, dim).
 
-    ``cos2`` is :math:`\\cos^2\\theta` of the bed at each particle and
-    ``submerged`` (0 or 1) says whether water lies above it.
+    ``cos2`` is :math:`\\cos^2\\theta` of the bed at each particle,
+    ``submerged`` (0 or 1) says whether water lies above it and ``g_n`` is the
+    gravity the bed carries there, :math:`g` plus the centripetal
+    :math:`v^T H v` on a curved bed (:func:`effective_gravity`).
     """
     tan_d = math.tan(delta * math.pi / 180.0)
     for i in range(v.shape[0]):
@@ -130,7 +151,7 @@ def basal_update(
         hv = max(h[i], floor)
         hn = hv * c
         m = rho * hn
-        sigma = rho * g * hv * cos2[i] * (1.0 - r * submerged[i]) * (1.0 - lam)
+        sigma = rho * g_n[i] * hv * cos2[i] * (1.0 - r * submerged[i]) * (1.0 - lam)
         tau0 = tau1 = tau2 = 0.0
         if law == 0:
             tau0 = sigma * tan_d
@@ -162,13 +183,19 @@ def apply_rheology(
     rho: float,
     g: float,
     floor: float,
+    g_n: np.ndarray | None = None,
 ) -> None:
-    """Apply the scene's basal rheology ``rh`` implicitly over ``dt`` (in place on ``v``)."""
+    """Apply the scene's basal rheology ``rh`` implicitly over ``dt`` (in place on ``v``).
+
+    ``g_n`` is the gravity normal to the bed at each particle
+    (:func:`effective_gravity` on a curved bed); ``g`` where it is not given.
+    """
     basal_update(
         v,
         h,
         cos2,
         submerged.astype(np.float64),
+        np.full(len(h), g) if g_n is None else np.asarray(g_n, np.float64),
         dt,
         LAW_CODES[rh.law],
         rh.delta,
@@ -183,3 +210,17 @@ def apply_rheology(
         g,
         floor,
     )
+
+
+def effective_gravity(g: float, vhv: np.ndarray) -> np.ndarray:
+    """Gravity carried by a curved bed, :math:`g_n = \\max(g + v^T H v, 0)`.
+
+    A mass that follows the bed :math:`z = Z(x)` at horizontal velocity
+    :math:`v` accelerates vertically by :math:`\\nabla Z \\cdot \\dot v + v^T H v`
+    (:math:`H` the Hessian of :math:`Z`), so the bed pushes on it as if gravity
+    were :math:`g + v^T H v` (the centripetal term of Savage & Hutter 1991 and
+    of Bouchut et al. 2003, in horizontal coordinates).  Where that is negative
+    (a convex crest taken too fast) the bed carries nothing: the mass flies,
+    with no horizontal force from the bed and no friction.
+    """
+    return np.maximum(g + vhv, 0.0)
