@@ -16,6 +16,11 @@ scene              metric                      spacings (m)
 ``lake-at-rest``   ``max_speed`` (1D)          0.2, 0.1, 0.05, 0.025
 ``granular-dam-``  ``l1_depth_error_rel``      0.08, 0.04, 0.02, 0.01
 ``break``          (soil layer, Mangeney)
+``bouchut-lake``   ``runout_rel_error``        soil 0.0132, 0.0066, 0.0033,
+                   (against seed Table 1,      0.00165 (water 0.02)
+                   4.18 m; not an exact
+                   solution: it need not
+                   converge to 0)
 =================  ==========================  ================================
 
 The wall time covers only the stepping loop (``sim.step`` and the scene's
@@ -42,7 +47,7 @@ How to run
 ----------
 From the repository root, on a quiet machine::
 
-    python benchmarks/error_vs_runtime.py                    # all four scenes
+    python benchmarks/error_vs_runtime.py                    # all six scenes
     python benchmarks/error_vs_runtime.py --scenes thacker,dam-break-dry
     python benchmarks/error_vs_runtime.py --quick            # smoke test
     python benchmarks/error_vs_runtime.py --threads 2 --out /tmp/evr
@@ -53,10 +58,11 @@ sets the Numba threads (default 1, like ``parsph run``; at most
 
 Expected run time
 -----------------
-``--quick``: about 10 s with the Numba cache warm (add about 10 s of Numba
-compilation when it is cold).  Full benchmark: roughly 1-2 minutes on one laptop
-core; the finest spacing of each scene dominates (``dam-break-wet`` at 0.01 m
-most), as the cost grows like spacing^-2 in 1D and spacing^-3 in 2D.
+``--quick``: about 30 s with the Numba cache warm (add about 10 s of Numba
+compilation when it is cold).  Full benchmark: about 4 minutes on one core of
+the 2-core CI machine; the finest spacing of each scene dominates
+(``dam-break-wet`` at 0.01 m and ``bouchut-lake`` at 0.00165 m most), as the
+cost grows like spacing^-2 in 1D and spacing^-3 in 2D.
 """
 
 from __future__ import annotations
@@ -80,6 +86,11 @@ SCENES: dict[str, tuple[str, str, tuple[float, ...]]] = {
     "thacker": ("l1_surface_error_rel", "water.spacing", (0.16, 0.08, 0.06, 0.04)),
     "lake-at-rest": ("max_speed", "params.spacing", (0.2, 0.1, 0.05, 0.025)),
     "granular-dam-break": ("l1_depth_error_rel", "soil.spacing", (0.08, 0.04, 0.02, 0.01)),
+    "bouchut-lake": (
+        "runout_rel_error",
+        "params.soil_spacing",
+        (0.0132, 0.0066, 0.0033, 0.00165),
+    ),
 }
 
 #: end time of the warm-up run (s): a few steps, enough to compile every kernel

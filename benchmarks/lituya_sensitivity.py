@@ -48,6 +48,7 @@ ROWS = {
     "half-res": {"params.soil_spacing": 4, "params.water_spacing": 8},
     "double-res": {"params.soil_spacing": 1, "params.water_spacing": 2},
     "rest": {"params.release": "rest", "params.release_elevation": 467},
+    "curvature": {"soil.curvature": "true"},
 }
 
 

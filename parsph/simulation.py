@@ -444,7 +444,8 @@ class Simulation:
 
             k2 = self.cos2(ws.x[:n])
             h_eff = ws.eta[:n] - soil_base(ws.x[:n])
-            a, dlnh = self._layer_rates("soil", ws, soil_base, h_eff, k2)
+            load = self.r * hw if ww is not None else None
+            a, dlnh = self._layer_rates("soil", ws, soil_base, h_eff, k2, load)
             out["soil"] = [a, dlnh]
             dt_local = min(dt_local, self._cfl_local(ws, ws.h[:n] + hw[:n]))
         if self.coupled and self.drag > 0.0:
@@ -453,13 +454,16 @@ class Simulation:
         self._dt_local = dt_local
         return out
 
-    def _layer_rates(self, name: str, wk: Work, base, h_eff, cos2):
+    def _layer_rates(self, name: str, wk: Work, base, h_eff, cos2, load=None):
         """Momentum and continuity rates of one layer, driven by its potential ``wk.eta``.
 
         Water: :math:`-g\\nabla\\eta`.  Soil (horizontal coordinates, vertical
         depths, slope factor :math:`\\kappa = \\cos^2\\theta`, README "Slopes"):
-        :math:`-g\\kappa^2\\nabla(Z + h_s + r h_w) - g\\kappa(1 - \\kappa)\\nabla Z`,
-        exact for a layer on a uniform slope in slope-aligned form.
+        :math:`-g\\kappa^2\\nabla(Z + h_s) - g\\kappa(1 - \\kappa)\\nabla Z
+        - r g\\kappa\\nabla h_w`, exact for a layer on a uniform slope in
+        slope-aligned form, dry or under water (``load`` :math:`= r h_w` at every
+        particle of ``wk``: its gradient takes :math:`\\kappa`, the rest of
+        ``wk.eta`` :math:`\\kappa^2`).
         """
         n = wk.n_owned
         moments = np.empty((n, 4))
@@ -497,7 +501,7 @@ class Simulation:
             # front cannot run away from the particles around it (its l shrinking until
             # it sees none); never inflates; volumes stay exact (V is fixed).  The water
             # only where a particle is squeezed below a quarter of its layer's seeding
-            # spacing (relaxing everywhere thins a run-up tongue: lituya 455 m -> 250 m)
+            # spacing (relaxing everywhere thinned a run-up tongue: lituya 455 m -> 250 m)
             hi = np.maximum(wk.h[:n], self.num.depth_floor)
             ratio = np.minimum(self.c_lattice * moments[:, 0] / hi, 1.0)
             if name == "water":
@@ -524,6 +528,12 @@ class Simulation:
             av = accel + self.g * grad_eta
             gz = self.bed_gradient(x)
             accel = av - self.g * k2 * (k2 * (grad_eta + drop[:, None] * deficit) + (1 - k2) * gz)
+            if load is not None:
+                # the water's pressure on the soil, r g grad(h_w), takes kappa, not kappa^2
+                g_load = water.corrected_gradient(
+                    wk.x, wk.h, wk.V, wk.l, load, wk.start, wk.nbr, n
+                )  # fmt: skip
+                accel -= self.g * (k2 * (1 - k2)) * g_load
             if self.curvature:
                 # the bed's centripetal push: gravity normal to the bed is g + v^T H v
                 g_n = self.soil_gravity(x, wk.v[:n])

@@ -244,7 +244,7 @@ def test_each_scene_runs_only_its_operators(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured (absorbing right end at 10 m) runout 4.54 m (+8.7 %) and wave height "
+    reason="measured (absorbing right end at 10 m) runout 4.52 m (+8.2 %) and wave height "
     "0.427 m (-2.7 %) against Bouchut et al. 4.18 m / 0.439 m; see CHANGELOG 'Known gaps'",
 )
 def test_bouchut_lake_table_1():
@@ -362,3 +362,52 @@ def test_curvature_adds_the_centripetal_push_and_its_friction():
                         2000.0, 9.81, 1e-6, g_n)  # fmt: skip
     tan_d = math.tan(math.radians(20.0))
     assert v[0, 0] == pytest.approx(v0 - dt * tan_d * (9.81 + v0**2 / R), rel=1e-12)
+
+
+def _submerged_layer(theta, delta, r=0.5):
+    t = math.tan(math.radians(theta))
+    return scene_from_dict(
+        {
+            "scene": {"name": "submerged", "dim": 1, "t_end": 1.0},
+            "terrain": {"extent": [[0.0, 10.0]], "expr": f"-{t!r}*x"},
+            "soil": {
+                "spacing": 0.02,
+                "density": 1000.0 / r,
+                "rheology": {"law": "coulomb", "delta": delta},
+                "regions": [{"kind": "box", "lo": [3.0], "hi": [7.0], "depth": 0.2}],
+            },
+            "water": {"spacing": 0.05, "regions": [{"kind": "all", "level": 0.0}]},
+            "walls": [{"points": [[0.0]]}, {"points": [[10.0]]}],
+        }
+    )
+
+
+@pytest.mark.parametrize("theta", [30.0, 45.0])
+def test_submerged_layer_on_a_steep_slope_feels_the_full_buoyancy(theta):
+    """A uniform soil layer under still water on a uniform slope accelerates along it
+    at (1 - r) g (sin theta - cos theta tan delta) (buoyancy reduces driving and
+    friction alike); horizontally that times cos theta.  The water's pressure
+    r g grad(h_w) takes kappa = cos^2 theta, not kappa^2: with kappa^2 the layer
+    ran 79 % fast at 45 deg."""
+    from parsph.simulation import Simulation
+
+    sim = Simulation(_submerged_layer(theta, 20.0))
+    dt = sim.step()
+    s = sim.soil
+    mid = (s.x[:, 0] > 4.5) & (s.x[:, 0] < 5.5)
+    th, de = math.radians(theta), math.radians(20.0)
+    exact = 9.81 * 0.5 * (math.sin(th) - math.cos(th) * math.tan(de)) * math.cos(th)
+    assert s.v[mid, 0] / dt == pytest.approx(exact, rel=1e-12)
+
+
+def test_submerged_layer_below_its_friction_stays_at_rest():
+    """delta > theta under water: the body of the layer stays exactly at rest (its
+    two ends spread under their own pressure, as a heap's edges do)."""
+    from parsph.simulation import Simulation
+
+    sim = Simulation(_submerged_layer(30.0, 32.0))
+    for _ in range(20):
+        sim.step()
+    s = sim.soil
+    mid = (s.x[:, 0] > 4.0) & (s.x[:, 0] < 6.0)
+    assert np.abs(s.v[mid]).max() == 0.0

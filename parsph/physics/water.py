@@ -219,6 +219,47 @@ def water_rates(
     return accel, dlnh, deficit, grad_eta
 
 
+@nb.njit(cache=True, parallel=True)
+def corrected_gradient(x, h, V, l, f, start, nbr, n_target):
+    """:math:`C_i \\sum_j A_j (f_j - f_i) \\nabla_i W_{ij}` for ``0..n_target-1``.
+
+    The corrected gradient of a field ``f`` given at every particle, with the
+    weights, pair smoothing lengths and correction :math:`C_i = M_i^{-T}` of
+    :func:`water_rates` (its ``grad_eta`` is this gradient of ``eta``).
+    """
+    dim = x.shape[1]
+    out = np.zeros((n_target, dim))
+    for i in nb.prange(n_target):
+        m00 = m01 = m10 = m11 = 0.0
+        e0 = e1 = 0.0
+        xi0 = x[i, 0]
+        xi1 = x[i, 1] if dim == 2 else 0.0
+        for k in range(start[i], start[i + 1]):
+            j = nbr[k]
+            r0 = xi0 - x[j, 0]
+            r1 = xi1 - x[j, 1] if dim == 2 else 0.0
+            r = math.sqrt(r0 * r0 + r1 * r1)
+            if r == 0.0:
+                continue
+            _, dw = _w_dwdr(r, 0.5 * (l[i] + l[j]), dim)
+            fr = dw / r
+            gw0 = fr * r0
+            gw1 = fr * r1
+            aj = V[j] / h[j]
+            m00 -= aj * r0 * gw0
+            m01 -= aj * r0 * gw1
+            m10 -= aj * r1 * gw0
+            m11 -= aj * r1 * gw1
+            df = aj * (f[j] - f[i])
+            e0 += df * gw0
+            e1 += df * gw1
+        c00, c01, c10, c11 = correction_tensor(m00, m01, m10, m11, dim)
+        out[i, 0] = c00 * e0 + c01 * e1
+        if dim == 2:
+            out[i, 1] = c10 * e0 + c11 * e1
+    return out
+
+
 @nb.njit(cache=True)
 def manning_implicit(v, h, n_manning, dt, g, depth_floor):
     """Semi-implicit Manning friction, in place.
@@ -291,7 +332,8 @@ def edge_drop(
     100 s, one of 1 mm/s blows up after 80 s; with :math:`\\epsilon_0` = 0.001
     both decay).  In 1D the particles keep their order and a disturbed lake at
     rest comes back to rest without it, and the force keeps thin sloping flows
-    ordered (Lituya run-up 455 m, 287 m with :math:`\\epsilon_0` = 0.001), so the
+    ordered (Lituya run-up 455 m, 287 m with :math:`\\epsilon_0` = 0.001, before the
+    soil's buoyancy fix), so the
     1D default is 0 (:class:`parsph.scene.Numerics`, CHANGELOG).
     """
     norm = np.sqrt(np.sum(deficit**2, axis=1))

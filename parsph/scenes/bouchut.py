@@ -23,10 +23,12 @@ Metrics (definitions; the seed does not state them):
   1 mm deep, after the front has stopped (``t_end`` = 4 s, the front stops near
   3 s; ``soil_max_speed_end`` is the largest soil speed left, in the deposit
   under the water); reference 4.18 m (Bouchut et al.),
-  within 3 %.  ``front_final_m`` is the front position itself.
+  within 3 %.  ``front_final_m`` is the front position itself;
+  ``runout_rel_error`` is :math:`|runout - 4.18| / 4.18`.
 * ``max_wave_height_3s_m``: the highest free-surface elevation
   eta = Z + h_s + h_w over the water particles at t = 3 s (linear in time
-  between the two steps around 3 s); reference 0.439 m, within 1 %.
+  between the two steps around 3 s); reference 0.439 m, within 1 %;
+  ``wave_rel_error`` is :math:`|\\eta_{max} - 0.439| / 0.439`.
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ from parsph.scenes import BuiltinScene, masses
 
 COS2 = 1.0 / (1.0 + 0.2**2)  # cos^2 of the 1:5 slope (11.31 deg)
 FRONT_DEPTH = 1e-3
+RUNOUT_REF = 4.18  # m, Bouchut et al. 2008 (seed Table 1)
+WAVE_REF = 0.439  # m, the same
 
 
 class BouchutLake(BuiltinScene):
@@ -112,17 +116,20 @@ class BouchutLake(BuiltinScene):
     def metrics(self, sim, state):
         front = self.front(sim)
         speed = sim.seam.max(float(np.abs(sim.soil.v).max(initial=0.0)))
+        runout = front - state["front0"]
         m = {
-            "runout_m": front - state["front0"],
+            "runout_m": runout,
+            "runout_rel_error": abs(runout - RUNOUT_REF) / RUNOUT_REF,
             "front_final_m": front,
             "soil_max_speed_end": speed,
             "mass_rel_change": masses(sim, state),
         }
         ref = {
-            "runout_m": {"value": 4.18, "rel_tol": 0.03},
+            "runout_m": {"value": RUNOUT_REF, "rel_tol": 0.03},
             "mass_rel_change": {"max": 1e-12},
         }
         if state["wave3"] is not None:
             m["max_wave_height_3s_m"] = state["wave3"]
-            ref["max_wave_height_3s_m"] = {"value": 0.439, "rel_tol": 0.01}
+            m["wave_rel_error"] = abs(state["wave3"] - WAVE_REF) / WAVE_REF
+            ref["max_wave_height_3s_m"] = {"value": WAVE_REF, "rel_tol": 0.01}
         return m, ref
