@@ -528,8 +528,9 @@ class Simulation:
             av = accel + self.g * grad_eta
             gz = self.bed_gradient(x)
             accel = av - self.g * k2 * (k2 * (grad_eta + drop[:, None] * deficit) + (1 - k2) * gz)
-            if load is not None:
+            if load is not None and bool(np.any(k2 < 1.0)):
                 # the water's pressure on the soil, r g grad(h_w), takes kappa, not kappa^2
+                # (on a flat bed both are 1: nothing to add)
                 g_load = water.corrected_gradient(
                     wk.x, wk.h, wk.V, wk.l, load, wk.start, wk.nbr, n
                 )  # fmt: skip
