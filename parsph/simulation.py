@@ -42,6 +42,7 @@ from parsph.seeding import seed_layer
 from parsph.terrain import make_terrain
 
 LAYERS = ("water", "soil")
+NO_LOAD = np.empty(0)  # water_rates: no second field to differentiate
 
 
 class SimulationError(RuntimeError):
@@ -468,7 +469,11 @@ class Simulation:
         n = wk.n_owned
         moments = np.empty((n, 4))
         fk = np.empty(len(wk.nbr))
-        accel, dlnh, deficit, grad_eta = water.water_rates(
+        if load is None or not bool(np.any(np.asarray(cos2) < 1.0)):
+            # no water above, or a flat bed under every particle: kappa = 1, the load's
+            # gradient is part of grad(eta) and nothing is added
+            load = NO_LOAD
+        accel, dlnh, deficit, grad_eta, g_load = water.water_rates(
             wk.x,
             wk.v,
             wk.h,
@@ -484,6 +489,7 @@ class Simulation:
             moments,
             fk,
             self.num.beta,
+            load,
         )
         x = wk.x[:n]
         alone = np.flatnonzero(np.diff(wk.start[: n + 1]) == 0)
@@ -528,12 +534,8 @@ class Simulation:
             av = accel + self.g * grad_eta
             gz = self.bed_gradient(x)
             accel = av - self.g * k2 * (k2 * (grad_eta + drop[:, None] * deficit) + (1 - k2) * gz)
-            if load is not None and bool(np.any(k2 < 1.0)):
+            if len(g_load):
                 # the water's pressure on the soil, r g grad(h_w), takes kappa, not kappa^2
-                # (on a flat bed both are 1: nothing to add)
-                g_load = water.corrected_gradient(
-                    wk.x, wk.h, wk.V, wk.l, load, wk.start, wk.nbr, n
-                )  # fmt: skip
                 accel -= self.g * (k2 * (1 - k2)) * g_load
             if self.curvature:
                 # the bed's centripetal push: gravity normal to the bed is g + v^T H v

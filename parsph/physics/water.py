@@ -105,7 +105,7 @@ def _w_dwdr(r, l, dim):
 
 @nb.njit(cache=True, parallel=True)
 def water_rates(
-    x, v, h, V, l, eta, start, nbr, n_target, alpha, g, depth_floor, moments, fk, beta=0.0
+    x, v, h, V, l, eta, start, nbr, n_target, alpha, g, depth_floor, moments, fk, beta, load
 ):
     """Rates of the water particles ``0..n_target-1`` (one gather loop over neighbours).
 
@@ -127,6 +127,10 @@ def water_rates(
     * ``deficit`` :math:`D_i`: zero inside a regular distribution, pointing
       inwards at a free edge, where it equals :math:`-\\int_{dry}\\nabla W`,
     * ``grad_eta`` :math:`C_i E_i`, the corrected free-surface gradient,
+    * ``grad_load`` :math:`C_i \\sum_j A_j (f_j - f_i) \\nabla_i W_{ij}`, the
+      corrected gradient of a second field ``load`` = f given at every particle
+      (the soil's water load :math:`r h_w`), with the same weights and correction;
+      shape (0, d) and not computed when ``load`` is empty,
 
     and fills, for the conservative bulk (:func:`bulk_rates`), ``fk`` (one entry per
     neighbour entry) with :math:`W'(r_{ij}, \\bar l_{ij})/r_{ij}` and ``moments``
@@ -142,9 +146,12 @@ def water_rates(
     dlnh = np.zeros(n_target)
     deficit = np.zeros((n_target, dim))
     grad_eta = np.zeros((n_target, dim))
+    has_load = len(load) > 0
+    grad_load = np.zeros((n_target if has_load else 0, dim))
     for i in nb.prange(n_target):
         m00 = m01 = m10 = m11 = 0.0
         d0 = d1 = e0 = e1 = 0.0
+        f0 = f1 = 0.0
         g00 = g01 = g10 = g11 = 0.0
         av0 = av1 = 0.0
         s_sum = V[i] * w(0.0, l[i], dim)
@@ -188,6 +195,10 @@ def water_rates(
             de = aj * (eta[j] - eta[i])
             e0 += de * gw0
             e1 += de * gw1
+            if has_load:
+                df = aj * (load[j] - load[i])
+                f0 += df * gw0
+                f1 += df * gw1
             dv0 = v[j, 0] - vi0
             dv1 = v[j, 1] - vi1 if dim == 2 else 0.0
             q_sum -= V[j] * (dv0 * gw0 + dv1 * gw1)
@@ -211,53 +222,16 @@ def water_rates(
             grad_eta[i, 1] = c10 * e0 + c11 * e1
             accel[i, 1] = -g * grad_eta[i, 1] + av1
             deficit[i, 1] = d1
+        if has_load:
+            grad_load[i, 0] = c00 * f0 + c01 * f1
+            if dim == 2:
+                grad_load[i, 1] = c10 * f0 + c11 * f1
         dlnh[i] = -(g00 * c00 + g01 * c01 + g10 * c10 + g11 * c11)
         moments[i, 0] = s_sum
         moments[i, 1] = p_sum / (dim * s_sum)
         moments[i, 2] = flat
         moments[i, 3] = q_sum
-    return accel, dlnh, deficit, grad_eta
-
-
-@nb.njit(cache=True, parallel=True)
-def corrected_gradient(x, h, V, l, f, start, nbr, n_target):
-    """:math:`C_i \\sum_j A_j (f_j - f_i) \\nabla_i W_{ij}` for ``0..n_target-1``.
-
-    The corrected gradient of a field ``f`` given at every particle, with the
-    weights, pair smoothing lengths and correction :math:`C_i = M_i^{-T}` of
-    :func:`water_rates` (its ``grad_eta`` is this gradient of ``eta``).
-    """
-    dim = x.shape[1]
-    out = np.zeros((n_target, dim))
-    for i in nb.prange(n_target):
-        m00 = m01 = m10 = m11 = 0.0
-        e0 = e1 = 0.0
-        xi0 = x[i, 0]
-        xi1 = x[i, 1] if dim == 2 else 0.0
-        for k in range(start[i], start[i + 1]):
-            j = nbr[k]
-            r0 = xi0 - x[j, 0]
-            r1 = xi1 - x[j, 1] if dim == 2 else 0.0
-            r = math.sqrt(r0 * r0 + r1 * r1)
-            if r == 0.0:
-                continue
-            _, dw = _w_dwdr(r, 0.5 * (l[i] + l[j]), dim)
-            fr = dw / r
-            gw0 = fr * r0
-            gw1 = fr * r1
-            aj = V[j] / h[j]
-            m00 -= aj * r0 * gw0
-            m01 -= aj * r0 * gw1
-            m10 -= aj * r1 * gw0
-            m11 -= aj * r1 * gw1
-            df = aj * (f[j] - f[i])
-            e0 += df * gw0
-            e1 += df * gw1
-        c00, c01, c10, c11 = correction_tensor(m00, m01, m10, m11, dim)
-        out[i, 0] = c00 * e0 + c01 * e1
-        if dim == 2:
-            out[i, 1] = c10 * e0 + c11 * e1
-    return out
+    return accel, dlnh, deficit, grad_eta, grad_load
 
 
 @nb.njit(cache=True)
