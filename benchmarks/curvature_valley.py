@@ -1,11 +1,15 @@
 """Energy of a dry slide through a V-valley, with and without ``soil.curvature``.
 
-A thin Coulomb layer (delta = 10 deg, 5 cm deep, 1 m long) released from rest on
-a 45 deg slope runs over a 2 m flat floor and up a 40 deg slope (1D, walls far
-away).  The total energy :math:`\\sum V (|w|^2/2 + g z_c)` per unit density
-(w the along-bed speed) may only fall; the table gives its largest rise above
-the running minimum relative to the energy released, with the wall time.
-Writes ``benchmarks/results/curvature_valley.csv``.
+A Coulomb layer (delta = 10 deg, 1 m long, 5 cm or 30 cm deep) released from
+rest on a 45 deg slope runs over a 2 m flat floor and up a 40 deg slope and
+back (1D, walls far away).  The total energy per unit density may only fall:
+the table gives its largest rise above the running minimum relative to the
+energy released, for two potential energies, the vertical column's
+:math:`\\sum V (|w|^2/2 + g (Z + h/2))` and the model's (Savage-Hutter, the
+column normal to the bed) :math:`\\sum V (|w|^2/2 + g (Z + \\kappa h/2))`
+(w the along-bed speed), with the wall time.  ``soil_relax`` is the depth
+safeguard of ``[numerics]`` (0 by default, 1 in ``lituya``).  Writes
+``benchmarks/results/curvature_valley.csv``.
 
     python benchmarks/curvature_valley.py [--spacing 0.02] [--t-end 4]
 """
@@ -24,7 +28,7 @@ from parsph.scene_io import scene_from_dict
 from parsph.simulation import Simulation
 
 
-def valley(curvature: bool, spacing: float, t_end: float) -> dict:
+def valley(curvature: bool, spacing: float, t_end: float, depth: float, relax: float) -> dict:
     t40 = math.tan(math.radians(40.0))
     return {
         "scene": {"name": "valley", "dim": 1, "t_end": t_end},
@@ -33,32 +37,39 @@ def valley(curvature: bool, spacing: float, t_end: float) -> dict:
             "spacing": spacing,
             "curvature": curvature,
             "rheology": {"law": "coulomb", "delta": 10.0},
-            "regions": [{"kind": "box", "lo": [-3.0], "hi": [-2.0], "depth": 0.05}],
+            "regions": [{"kind": "box", "lo": [-3.0], "hi": [-2.0], "depth": depth}],
         },
+        "numerics": {"soil_relax": relax},
         "walls": [{"points": [[-6.0]]}, {"points": [[8.0]]}],
     }
 
 
-def energy(sim: Simulation) -> float:
+def energy(sim: Simulation) -> np.ndarray:
+    """(column, Savage-Hutter) energy per unit density."""
     s = sim.soil
-    w2 = np.sum(s.v**2, axis=1) / sim.cos2(s.x)
-    zc = sim.surface("soil") - 0.5 * s.h
-    return float(np.sum(s.V * (0.5 * w2 + sim.g * zc)))
+    k = sim.cos2(s.x)
+    base = 0.5 * np.sum(s.v**2, axis=1) / k + sim.g * (sim.surface("soil") - s.h)
+    half = 0.5 * sim.g * s.h
+    return np.array([np.sum(s.V * (base + half)), np.sum(s.V * (base + k * half))])
 
 
-def run(curvature: bool, spacing: float, t_end: float) -> dict:
-    sim = Simulation(scene_from_dict(valley(curvature, spacing, t_end)))
+def run(curvature: bool, spacing: float, t_end: float, depth: float, relax: float) -> dict:
+    sim = Simulation(scene_from_dict(valley(curvature, spacing, t_end, depth, relax)))
     e0 = e_min = energy(sim)
-    growth = 0.0
+    growth = np.zeros(2)
     t0 = time.perf_counter()
     while sim.t < t_end:
         sim.step(t_end)
         e = energy(sim)
-        growth = max(growth, e - e_min)
-        e_min = min(e_min, e)
+        growth = np.maximum(growth, e - e_min)
+        e_min = np.minimum(e_min, e)
+    rel = growth / (e0 - e_min)
     return {
+        "depth_m": depth,
         "curvature": curvature,
-        "energy_growth_rel": growth / (e0 - e_min),
+        "soil_relax": relax,
+        "growth_column_rel": float(rel[0]),
+        "growth_sh_rel": float(rel[1]),
         "steps": sim.steps,
         "wall_s": time.perf_counter() - t0,
     }
@@ -69,11 +80,16 @@ def main() -> None:
     ap.add_argument("--spacing", type=float, default=0.02)
     ap.add_argument("--t-end", type=float, default=4.0)
     a = ap.parse_args()
-    rows = [run(c, a.spacing, a.t_end) for c in (False, True)]
-    print(f"{'curvature':>9} {'energy growth':>14} {'steps':>7} {'wall s':>7}")
+    cases = [(d, c, 0.0) for d in (0.05, 0.3) for c in (False, True)] + [(0.05, True, 1.0)]
+    rows = [run(c, a.spacing, a.t_end, d, x) for d, c, x in cases]
+    head = ("depth m", "curvature", "relax", "column", "SH", "steps", "wall s")
+    print("{:>7} {:>9} {:>5} {:>8} {:>8} {:>7} {:>7}".format(*head))
     for r in rows:
-        c, e = str(r["curvature"]), r["energy_growth_rel"]
-        print(f"{c:>9} {e:14.4f} {r['steps']:7d} {r['wall_s']:7.1f}")
+        print(
+            f"{r['depth_m']:7.2f} {str(r['curvature']):>9} {r['soil_relax']:5.1f} "
+            f"{r['growth_column_rel']:8.4f} {r['growth_sh_rel']:8.4f} "
+            f"{r['steps']:7d} {r['wall_s']:7.1f}"
+        )
     out = Path(__file__).parent / "results" / "curvature_valley.csv"
     with open(out, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))

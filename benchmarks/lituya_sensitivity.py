@@ -49,6 +49,16 @@ ROWS = {
     "double-res": {"params.soil_spacing": 1, "params.water_spacing": 2},
     "rest": {"params.release": "rest", "params.release_elevation": 467},
     "curvature": {"soil.curvature": "true"},
+    "curvature-half": {
+        "soil.curvature": "true",
+        "params.soil_spacing": 4,
+        "params.water_spacing": 8,
+    },
+    "curvature-double": {
+        "soil.curvature": "true",
+        "params.soil_spacing": 1,
+        "params.water_spacing": 2,
+    },
 }
 
 

@@ -45,6 +45,18 @@ LAYERS = ("water", "soil")
 NO_LOAD = np.empty(0)  # water_rates: no second field to differentiate
 
 
+def _vhv(hess: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """:math:`v^T H v` per particle, H (n, d, d), v (n, d)."""
+    return np.einsum("na,nab,nb->n", v, hess, v)
+
+
+def _cos2_gradient(gz: np.ndarray, hess: np.ndarray) -> np.ndarray:
+    """:math:`\\nabla\\kappa = -2\\kappa^2 H G` of :math:`\\kappa = 1/(1 + |G|^2)`,
+    :math:`H_{ab} = \\partial_a G_b`."""
+    k = 1.0 / (1.0 + np.sum(gz**2, axis=1))
+    return -2.0 * (k**2)[:, None] * np.einsum("nab,nb->na", hess, gz)
+
+
 class SimulationError(RuntimeError):
     """A run became invalid (NaN, negative depth, step collapse)."""
 
@@ -277,23 +289,34 @@ class Simulation:
         """:math:`\\cos^2\\theta = 1/(1 + |\\nabla Z|^2)` of the bed under the soil at ``x``."""
         return 1.0 / (1.0 + np.sum(self.bed_gradient(x) ** 2, axis=1))
 
-    def bed_vhv(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """:math:`v^T H v` of the soil's bed at ``x``, :math:`H` its Hessian.
+    def bed_hessian(self, x: np.ndarray) -> np.ndarray:
+        """:math:`H_{ab} = \\partial_a G_b` of the averaged bed gradient G of
+        :meth:`bed_gradient` at ``x``, shape (n, dim, dim); zero with ``soil.curvature``
+        off (the pointwise bed has no curvature the soil follows).
 
-        :math:`H_{ab} = \\partial_a G_b` of the averaged gradient G of
-        :meth:`bed_gradient`: the difference of the terrain's gradient at
-        :math:`x \\pm s e_b` over 2s.  Across a kink its integral, the change of
+        The difference of the terrain's gradient at :math:`x \\pm s e_b` over 2s,
+        the exact derivative of G: across a kink its integral, the change of
         slope, is exact.
         """
         n = len(x)
-        out = np.zeros(n)
+        out = np.zeros((n, self.dim, self.dim))
+        if not self.curvature:
+            return out
         for b in range(self.dim):
             xp, xm, span = self._pm(x, b)
             gp = np.asarray(self.terrain.gradient(xp)).reshape(n, self.dim)
             gm = np.asarray(self.terrain.gradient(xm)).reshape(n, self.dim)
-            col = (gp - gm) / span[:, None]
-            out += v[:, b] * np.sum(col * v, axis=1)
+            out[:, :, b] = (gp - gm) / span[:, None]
         return out
+
+    def bed_vhv(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:math:`v^T H v` of the soil's bed at ``x`` (:meth:`bed_hessian`)."""
+        return _vhv(self.bed_hessian(x), v)
+
+    def cos2_gradient(self, x: np.ndarray) -> np.ndarray:
+        """:math:`\\nabla\\kappa` of :math:`\\kappa = \\cos^2\\theta = 1/(1 + |G|^2)` of the
+        soil's bed, :math:`-2\\kappa^2 H G`, shape (n, dim)."""
+        return _cos2_gradient(self.bed_gradient(x), self.bed_hessian(x))
 
     def soil_gravity(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Gravity normal to the bed at soil particles, with the bed's curvature
@@ -443,10 +466,12 @@ class Simulation:
                 e, wet_p = self.water_surface_at(p, ww)
                 return zp + self.r * np.where(wet_p, np.maximum(e - zp, 0.0), 0.0)
 
-            k2 = self.cos2(ws.x[:n])
+            gz = self.bed_gradient(ws.x[:n])
+            k2 = 1.0 / (1.0 + np.sum(gz**2, axis=1))  # cos2
+            bed = (gz, self.bed_hessian(ws.x[:n]) if self.curvature else None)
             h_eff = ws.eta[:n] - soil_base(ws.x[:n])
             load = self.r * hw if ww is not None else None
-            a, dlnh = self._layer_rates("soil", ws, soil_base, h_eff, k2, load)
+            a, dlnh = self._layer_rates("soil", ws, soil_base, h_eff, k2, load, bed)
             out["soil"] = [a, dlnh]
             dt_local = min(dt_local, self._cfl_local(ws, ws.h[:n] + hw[:n]))
         if self.coupled and self.drag > 0.0:
@@ -455,7 +480,7 @@ class Simulation:
         self._dt_local = dt_local
         return out
 
-    def _layer_rates(self, name: str, wk: Work, base, h_eff, cos2, load=None):
+    def _layer_rates(self, name: str, wk: Work, base, h_eff, cos2, load=None, bed=None):
         """Momentum and continuity rates of one layer, driven by its potential ``wk.eta``.
 
         Water: :math:`-g\\nabla\\eta`.  Soil (horizontal coordinates, vertical
@@ -464,7 +489,8 @@ class Simulation:
         - r g\\kappa\\nabla h_w`, exact for a layer on a uniform slope in
         slope-aligned form, dry or under water (``load`` :math:`= r h_w` at every
         particle of ``wk``: its gradient takes :math:`\\kappa`, the rest of
-        ``wk.eta`` :math:`\\kappa^2`).
+        ``wk.eta`` :math:`\\kappa^2`; ``bed``: the soil's bed gradient and, with
+        ``soil.curvature``, its Hessian, at the owned particles).
         """
         n = wk.n_owned
         moments = np.empty((n, 4))
@@ -532,15 +558,18 @@ class Simulation:
         if name == "soil":
             k2 = np.asarray(cos2)[:, None]
             av = accel + self.g * grad_eta
-            gz = self.bed_gradient(x)
+            gz, hess = bed
             accel = av - self.g * k2 * (k2 * (grad_eta + drop[:, None] * deficit) + (1 - k2) * gz)
             if len(g_load):
                 # the water's pressure on the soil, r g grad(h_w), takes kappa, not kappa^2
                 accel -= self.g * (k2 * (1 - k2)) * g_load
-            if self.curvature:
+            if hess is not None:
                 # the bed's centripetal push: gravity normal to the bed is g + v^T H v
-                g_n = self.soil_gravity(x, wk.v[:n])
+                g_n = soil.effective_gravity(self.g, _vhv(hess, wk.v[:n]))
                 accel -= ((g_n - self.g) * k2[:, 0])[:, None] * gz
+                # the layer's pressure where the slope changes under it:
+                # -g kappa grad(kappa h) in all, of which -g kappa^2 grad(h) is above
+                accel -= self.g * (k2 * wk.h[:n, None]) * _cos2_gradient(gz, hess)
         elif not self.bulk:
             accel -= self.g * drop[:, None] * deficit
         else:

@@ -334,6 +334,12 @@ def test_bed_curvature_is_exact_on_quadratic_beds():
     assert np.allclose(sim.bed_vhv(x, v), np.einsum("ia,ab,ib->i", v, H, v), atol=1e-12)
     k2 = 1.0 / (1.0 + np.sum((x @ H) ** 2, axis=1))
     assert np.allclose(sim.cos2(x), k2, rtol=1e-12)
+    # grad(kappa) against central differences of cos2 itself
+    eps = 1e-5
+    fd = np.stack(
+        [(sim.cos2(x + eps * e) - sim.cos2(x - eps * e)) / (2 * eps) for e in np.eye(2)], axis=1
+    )
+    assert np.allclose(sim.cos2_gradient(x), fd, rtol=1e-7, atol=1e-9)
 
 
 def test_bed_curvature_off_by_default_and_listed_when_on():
@@ -362,6 +368,58 @@ def test_curvature_adds_the_centripetal_push_and_its_friction():
                         2000.0, 9.81, 1e-6, g_n)  # fmt: skip
     tan_d = math.tan(math.radians(20.0))
     assert v[0, 0] == pytest.approx(v0 - dt * tan_d * (9.81 + v0**2 / R), rel=1e-12)
+
+
+def _valley(depth):
+    t40 = math.tan(math.radians(40.0))
+    return scene_from_dict(
+        {
+            "scene": {"name": "valley", "dim": 1, "t_end": 4.0},
+            "terrain": {"extent": [[-6.0, 8.0]], "expr": f"max(-x, 0.0, (x - 2.0)*{t40!r})"},
+            "soil": {
+                "spacing": 0.02,
+                "curvature": True,
+                "rheology": {"law": "coulomb", "delta": 10.0},
+                "regions": [{"kind": "box", "lo": [-3.0], "hi": [-2.0], "depth": depth}],
+            },
+            "walls": [{"points": [[-6.0]]}, {"points": [[8.0]]}],
+        }
+    )
+
+
+def test_thick_slide_through_a_valley_never_gains_energy():
+    """A 0.3 m Coulomb layer (delta 10 deg) from a 45 deg slope over a 2 m floor and
+    up a 40 deg one and back, 4 s, the bed's kinks bends of radius about 2.6 cm
+    (``soil.curvature``): the energy of the model, :math:`\\sum V (|w|^2/2 + g Z +
+    g \\kappa h / 2)` (Savage-Hutter: the layer's columns are normal to the bed,
+    their centre :math:`\\kappa h/2` above it), and the same with the vertical
+    column's centre h/2, never rise by more than 1e-3 of the energy released.  The
+    pressure term :math:`-g\\kappa h\\nabla\\kappa` where the slope changes under
+    the layer is what holds it: without it 2.8 % (2.2 % with h/2)."""
+    from parsph.simulation import Simulation
+
+    sim = Simulation(_valley(0.3))
+
+    def energies():
+        s = sim.soil
+        k = sim.cos2(s.x)
+        base = 0.5 * np.sum(s.v**2, axis=1) / k + sim.g * (sim.surface("soil") - s.h)
+        return np.array(
+            [np.sum(s.V * (base + 0.5 * sim.g * k * s.h)), np.sum(s.V * (base + 0.5 * sim.g * s.h))]
+        )
+
+    e0 = e_min = energies()
+    growth = np.zeros(2)
+    reach = -math.inf
+    while sim.t < sim.scene.t_end:
+        sim.step(sim.scene.t_end)
+        e = energies()
+        growth = np.maximum(growth, e - e_min)
+        e_min = np.minimum(e_min, e)
+        reach = max(reach, float(sim.soil.x[:, 0].max()))
+    assert reach > 2.5  # over the floor and up the far slope
+    released = e0 - e_min
+    assert np.all(growth / released <= 1e-3), growth / released
 
 
 def _submerged_layer(theta, delta, r=0.5):
