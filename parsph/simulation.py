@@ -526,6 +526,16 @@ class Simulation:
             hi = np.maximum(wk.h[alone], self.num.depth_floor)
             tau = wk.l[alone] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[alone], axis=1))
             dlnh[alone] = np.log(self.c_lattice * moments[alone, 0] / hi) / tau
+            # nor does it see a surface: it feels the slope of the terrain under it, as a
+            # mass alone on it would (-g grad Z; the soil's friction acts as anywhere), so
+            # one left high on a slope slides down instead of staying there, spreading
+            if name == "soil":
+                slope = bed[0][alone]
+            else:
+                xa = self._clamp(x[alone])
+                slope = np.asarray(self.terrain.gradient(xa)).reshape(len(alone), self.dim)
+            grad_eta[alone] = slope
+            accel[alone] -= self.g * slope
         relax = self.num.soil_relax if name == "soil" else self.num.water_relax
         if relax > 0.0:
             # a soil depth above its summation depth relaxes to it within a local CFL

@@ -68,3 +68,30 @@ def test_wall_reflects_crossing_particle_1d():
     v = np.array([[3.0]])
     walls.reflect(x_old, x, v)
     assert x[0, 0] == pytest.approx(0.98) and v[0, 0] == -3.0
+
+
+@pytest.mark.parametrize("layer", ["water", "soil"])
+def test_a_particle_alone_on_a_slope_feels_the_slope(layer):
+    """A particle with no neighbour sees no surface; it accelerates as a mass alone on
+    the bed: water -g dZ/dx, frictionless soil -g kappa dZ/dx (g sin cos theta),
+    exactly, instead of staying where it was left, spreading."""
+    import math
+
+    from parsph.scene_io import scene_from_dict
+    from parsph.simulation import Simulation
+
+    t = math.tan(math.radians(30.0))
+    body = {"spacing": 0.1, "regions": [{"kind": "box", "lo": [4.95], "hi": [5.05], "depth": 0.01}]}
+    if layer == "soil":
+        body["rheology"] = {"law": "coulomb", "delta": 0.0}
+    d = {
+        "scene": {"name": "alone", "dim": 1, "t_end": 1.0},
+        "terrain": {"extent": [[0.0, 10.0]], "expr": f"-{t!r}*x"},
+        layer: body,
+    }
+    sim = Simulation(scene_from_dict(d))
+    lay = sim.layers[layer]
+    assert lay.n == 1
+    a = sim.rates({layer: (lay.x, lay.v, lay.h)})[layer][0]
+    expect = 9.81 * t if layer == "water" else 9.81 * t / (1 + t * t)
+    assert a[0, 0] == pytest.approx(expect, rel=1e-12)
