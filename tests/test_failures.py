@@ -13,11 +13,11 @@ def test_nan_is_detected_and_reported(tmp_path, monkeypatch):
     calls = {"n": 0}
 
     def poisoned(*args):
-        accel, dlnh, deficit, grad_eta = real(*args)
+        out = real(*args)  # accel first
         calls["n"] += 1
         if calls["n"] == 7:
-            accel[3, 0] = np.nan
-        return accel, dlnh, deficit, grad_eta
+            out[0][3, 0] = np.nan
+        return out
 
     monkeypatch.setattr(simulation.water, "water_rates", poisoned)
     out = tmp_path / "run"
