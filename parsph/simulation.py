@@ -42,6 +42,7 @@ from parsph.seeding import seed_layer
 from parsph.terrain import make_terrain
 
 LAYERS = ("water", "soil")
+SPREAD_CAP = 4.0  # an isolated particle spreads to at most this many seeding smoothing lengths
 NO_LOAD = np.empty(0)  # water_rates: no second field to differentiate
 
 
@@ -526,16 +527,10 @@ class Simulation:
             hi = np.maximum(wk.h[alone], self.num.depth_floor)
             tau = wk.l[alone] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[alone], axis=1))
             dlnh[alone] = np.log(self.c_lattice * moments[alone, 0] / hi) / tau
-            # nor does it see a surface: it feels the slope of the terrain under it, as a
-            # mass alone on it would (-g grad Z; the soil's friction acts as anywhere), so
-            # one left high on a slope slides down instead of staying there, spreading
-            if name == "soil":
-                slope = bed[0][alone]
-            else:
-                xa = self._clamp(x[alone])
-                slope = np.asarray(self.terrain.gradient(xa)).reshape(len(alone), self.dim)
-            grad_eta[alone] = slope
-            accel[alone] -= self.g * slope
+            # but not beyond SPREAD_CAP seeding smoothing lengths: a particle spread over
+            # the basin would enter every neighbourhood with the weight V/h of a full one
+            cap = SPREAD_CAP * self.num.l_factor * getattr(self.scene, name).spacing
+            dlnh[alone] = np.where(wk.l[alone] >= cap, np.maximum(dlnh[alone], 0.0), dlnh[alone])
         relax = self.num.soil_relax if name == "soil" else self.num.water_relax
         if relax > 0.0:
             # a soil depth above its summation depth relaxes to it within a local CFL

@@ -70,28 +70,29 @@ def test_wall_reflects_crossing_particle_1d():
     assert x[0, 0] == pytest.approx(0.98) and v[0, 0] == -3.0
 
 
-@pytest.mark.parametrize("layer", ["water", "soil"])
-def test_a_particle_alone_on_a_slope_feels_the_slope(layer):
-    """A particle with no neighbour sees no surface; it accelerates as a mass alone on
-    the bed: water -g dZ/dx, frictionless soil -g kappa dZ/dx (g sin cos theta),
-    exactly, instead of staying where it was left, spreading."""
-    import math
-
+def test_a_particle_alone_spreads_to_at_most_the_cap():
+    """An isolated particle relaxes to its own summation depth, so it spreads (its
+    smoothing length l grows) until it meets neighbours; alone for good (one water
+    particle on a dry plain) it stops at ``SPREAD_CAP`` seeding smoothing lengths
+    instead of growing until its kernel spans the domain."""
     from parsph.scene_io import scene_from_dict
-    from parsph.simulation import Simulation
+    from parsph.simulation import SPREAD_CAP, Simulation
 
-    t = math.tan(math.radians(30.0))
-    body = {"spacing": 0.1, "regions": [{"kind": "box", "lo": [4.95], "hi": [5.05], "depth": 0.01}]}
-    if layer == "soil":
-        body["rheology"] = {"law": "coulomb", "delta": 0.0}
     d = {
-        "scene": {"name": "alone", "dim": 1, "t_end": 1.0},
-        "terrain": {"extent": [[0.0, 10.0]], "expr": f"-{t!r}*x"},
-        layer: body,
+        "scene": {"name": "alone", "dim": 1, "t_end": 60.0},
+        "terrain": {"extent": [[0.0, 1000.0]], "expr": "0.0"},
+        "water": {
+            "spacing": 0.1,
+            "regions": [{"kind": "box", "lo": [499.96], "hi": [500.05], "depth": 0.01}],
+        },
     }
     sim = Simulation(scene_from_dict(d))
-    lay = sim.layers[layer]
-    assert lay.n == 1
-    a = sim.rates({layer: (lay.x, lay.v, lay.h)})[layer][0]
-    expect = 9.81 * t if layer == "water" else 9.81 * t / (1 + t * t)
-    assert a[0, 0] == pytest.approx(expect, rel=1e-12)
+    w = sim.water
+    assert w.n == 1
+    l0 = sim.num.l_factor * 0.1
+    for _ in range(3000):
+        sim.step(60.0)
+        if sim.t >= 60.0:
+            break
+    l = float(sim.smoothing_length(w.V, w.h)[0])
+    assert 0.5 * SPREAD_CAP * l0 < l <= 1.05 * SPREAD_CAP * l0, (l, l0, sim.t)
