@@ -12,7 +12,17 @@ thread count (DESIGN.md section 3).
 
 The result is a compressed neighbour list (CSR): neighbours of target ``i`` are
 ``nbr[start[i]:start[i + 1]]`` in canonical order.  A pair is kept when
-``r < SUPPORT * (l_i + l_j) / 2`` (symmetric smoothing length).
+``r < SUPPORT * (l_i + l_j) / 2`` (symmetric smoothing length) or, for a
+``scatter`` search (sums of :math:`W(x - x_j, l_j)` at points), when
+``r < SUPPORT * l_j``.
+
+Giants.  The cells follow the largest smoothing length, so one stretched
+particle (a thin film whose l grew to hundreds of spacings) would make every
+target scan the whole domain.  When the largest l exceeds ``GIANT`` times the
+median, the ordinary targets search a grid sized by the ordinary sources and
+check the few giant sources one by one, then sort their list by position in
+the large cells' ``order``; giant targets scan the large cells as before.  The
+lists are therefore exactly the same, in the same order, either way.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ import numpy as np
 from parsph.kernels import SUPPORT
 
 SPLIT = 2  # cells per pair reach
+GIANT = 8.0  # a source is a giant when its l exceeds GIANT times the median l
 
 
 @dataclass
@@ -77,39 +88,96 @@ class NeighbourSearch:
         self.capacity = capacity
         self._buf = np.empty(0, np.int64)  # reused between calls: no fresh pages per search
 
-    def __call__(self, x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True):
+    def __call__(
+        self, x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True,
+        scatter: bool = False,
+    ):  # fmt: skip
         """Neighbours of targets ``x_t`` among sources ``x_s``; returns ``(start, nbr)``.
 
         With ``exclude_self`` the targets are the first ``len(x_t)`` sources and
-        a target is not its own neighbour.  Neighbours of target ``i`` are
-        ``nbr[start[i]:start[i + 1]]`` in canonical order.
+        a target is not its own neighbour.  With ``scatter`` a pair is kept when
+        ``r < SUPPORT * l_j`` (``l_t`` is not used).  Neighbours of target ``i``
+        are ``nbr[start[i]:start[i + 1]]`` in canonical order.
         """
         n = len(x_t)
-        while True:
-            if len(self._buf) < n * self.capacity:
-                self._buf = np.empty(int(n * self.capacity * 1.1) + 1, np.int64)
-            buf = self._buf
-            count = np.zeros(n, np.int64)
-            _gather(
+        l_t = np.zeros(n) if scatter else l_t
+        fine = self._fine_cells(l_s, x_s, cells)
+        if fine is None:
+            return self._gather(x_t, l_t, x_s, l_s, cells, exclude_self, scatter)
+        fine_cells, l_cut, giants, key = fine
+        big = np.flatnonzero(l_t > l_cut)
+        small = np.flatnonzero(~(l_t > l_cut))
+        count = np.zeros(n, np.int64)
+        buf = self._fill(
+            lambda cap, buf: _gather_split(
                 x_t,
                 l_t,
                 x_s,
                 l_s,
-                cells.origin,
-                cells.cell_size,
-                cells.cmin,
-                cells.shape,
-                cells.order,
-                cells.start,
+                *_grid(fine_cells),
+                giants,
+                key,
+                small,
                 exclude_self,
-                self.capacity,
+                scatter,
+                cap,
                 buf,
                 count,
-            )
-            most = int(count.max()) if n else 0
+            ),
+            count,
+            small,
+        )
+        args = (*_grid(cells), exclude_self, scatter)
+        _count_some(x_t, l_t, x_s, l_s, *args, big, count)  # giant targets: two passes
+        start = np.zeros(n + 1, np.int64)
+        np.cumsum(count, out=start[1:])
+        nbr = np.empty(start[n], np.int64)
+        _compact_some(buf, self.capacity, start, nbr, small)
+        _fill_some(x_t, l_t, x_s, l_s, *args, big, start, nbr)
+        return start, nbr
+
+    def _fine_cells(self, l_s, x_s, cells: CellList):
+        """Cells of the ordinary sources, their l cut, the giants and the canonical key.
+
+        ``None`` when the cells are no larger than ``GIANT`` times what the median
+        source needs (the usual case: one pass over the cells).
+        """
+        if len(l_s) == 0:
+            return None
+        l_cut = GIANT * float(np.median(l_s))
+        if not SUPPORT * l_cut < cells.cell_size * SPLIT:
+            return None
+        is_giant = l_s > l_cut
+        ordinary = np.flatnonzero(~is_giant)
+        key = np.empty(len(l_s), np.int64)  # position in the large cells' canonical order
+        key[cells.order] = np.arange(len(l_s), dtype=np.int64)
+        fine = build_cells(x_s[ordinary], key[ordinary], cells.origin, SUPPORT * l_cut)
+        fine.order = ordinary[fine.order]
+        return fine, l_cut, np.flatnonzero(is_giant), key
+
+    def _fill(self, gather, count, targets) -> np.ndarray:
+        """Run ``gather(cap, buf)`` until every list of ``targets`` fits; the buffer."""
+        n = len(count)
+        while True:
+            if len(self._buf) < n * self.capacity:
+                self._buf = np.empty(int(n * self.capacity * 1.1) + 1, np.int64)
+            count[:] = 0
+            gather(self.capacity, self._buf)
+            most = int(count[targets].max()) if count[targets].size else 0
             if most <= self.capacity:
-                break
+                return self._buf
             self.capacity = int(most * 1.25) + 1
+
+    def _gather(self, x_t, l_t, x_s, l_s, cells: CellList, exclude_self, scatter):
+        n = len(x_t)
+        count = np.zeros(n, np.int64)
+        buf = self._fill(
+            lambda cap, buf: _gather(
+                x_t, l_t, x_s, l_s, *_grid(cells), exclude_self, scatter, cap, buf, count
+            ),
+            count,
+            slice(None),  # every target
+        )
         start = np.zeros(n + 1, np.int64)
         np.cumsum(count, out=start[1:])
         nbr = np.empty(start[n], np.int64)
@@ -117,15 +185,22 @@ class NeighbourSearch:
         return start, nbr
 
 
-def neighbour_list(x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True):
+def _grid(c: CellList) -> tuple:
+    return c.origin, c.cell_size, c.cmin, c.shape, c.order, c.start
+
+
+def neighbour_list(
+    x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True, scatter: bool = False
+):
     """One-off canonical neighbour list (see :class:`NeighbourSearch`)."""
-    return NeighbourSearch()(x_t, l_t, x_s, l_s, cells, exclude_self)
+    return NeighbourSearch()(x_t, l_t, x_s, l_s, cells, exclude_self, scatter)
 
 
 @nb.njit(cache=True)
 def _visit(
-    i, xi, li, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, out, pos, cap
-):
+    i, xi, li, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, scatter, out,
+    pos, cap,
+):  # fmt: skip
     """Visit the neighbours of one target in canonical order.
 
     Writes the first ``cap`` of them to ``out[pos:]``; returns how many there are.
@@ -157,36 +232,104 @@ def _visit(
                 for d in range(dim):
                     dx = xi[d] - x_s[j, d]
                     r2 += dx * dx
-                rc = SUPPORT * 0.5 * (li + l_s[j])
-                if r2 < rc * rc:
+                if _pair(r2, li, l_s[j], scatter):
                     if k < cap:
                         out[pos + k] = j
                     k += 1
     return k
 
 
+@nb.njit(cache=True)
+def _pair(r2, li, lj, scatter):
+    """Whether a pair at squared distance ``r2`` is within reach."""
+    rc = SUPPORT * lj if scatter else SUPPORT * 0.5 * (li + lj)
+    return r2 < rc * rc
+
+
 @nb.njit(cache=True, parallel=True)
 def _gather(
-    x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, cap, buf, count
-):
+    x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, scatter, cap,
+    buf, count,
+):  # fmt: skip
     for i in nb.prange(x_t.shape[0]):
         count[i] = _visit(
-            i,
-            x_t[i],
-            l_t[i],
-            x_s,
-            l_s,
-            origin,
-            cs,
-            cmin,
-            shape,
-            order,
-            cstart,
-            exclude_self,
-            buf,
-            i * cap,
-            cap,
-        )
+            i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order, cstart,
+            exclude_self, scatter, buf, i * cap, cap,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def _gather_split(
+    x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, giants, key, small,
+    exclude_self, scatter, cap, buf, count,
+):  # fmt: skip
+    """Lists of the ordinary targets ``small``: the fine cells (ordinary sources), then
+    the giant sources, sorted by ``key`` (the canonical position) when they fit."""
+    dim = x_s.shape[1]
+    for a in nb.prange(small.shape[0]):
+        i = small[a]
+        pos = i * cap
+        k = _visit(
+            i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order, cstart,
+            exclude_self, scatter, buf, pos, cap,
+        )  # fmt: skip
+        for g in range(giants.shape[0]):
+            j = giants[g]
+            if exclude_self and j == i:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                dx = x_t[i, d] - x_s[j, d]
+                r2 += dx * dx
+            if _pair(r2, l_t[i], l_s[j], scatter):
+                if k < cap:
+                    buf[pos + k] = j
+                k += 1
+        if k <= cap:  # insertion sort: the lists are short and nearly sorted
+            for m in range(pos + 1, pos + k):
+                j = buf[m]
+                q = m - 1
+                while q >= pos and key[buf[q]] > key[j]:
+                    buf[q + 1] = buf[q]
+                    q -= 1
+                buf[q + 1] = j
+        count[i] = k
+
+
+@nb.njit(cache=True, parallel=True)
+def _count_some(
+    x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, scatter, some,
+    count,
+):  # fmt: skip
+    """Neighbour counts of the targets ``some`` (nothing written)."""
+    for a in nb.prange(some.shape[0]):
+        i = some[a]
+        count[i] = _visit(
+            i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order, cstart,
+            exclude_self, scatter, count, 0, 0,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def _fill_some(
+    x_t, l_t, x_s, l_s, origin, cs, cmin, shape, order, cstart, exclude_self, scatter, some,
+    start, nbr,
+):  # fmt: skip
+    """Lists of the targets ``some``, written in place into ``nbr``."""
+    for a in nb.prange(some.shape[0]):
+        i = some[a]
+        _visit(
+            i, x_t[i], l_t[i], x_s, l_s, origin, cs, cmin, shape, order, cstart,
+            exclude_self, scatter, nbr, start[i], start[i + 1] - start[i],
+        )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def _compact_some(buf, cap, start, nbr, some):
+    for a in nb.prange(some.shape[0]):
+        i = some[a]
+        for k in range(start[i + 1] - start[i]):
+            nbr[start[i] + k] = buf[i * cap + k]
 
 
 @nb.njit(cache=True, parallel=True)

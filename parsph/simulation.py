@@ -394,24 +394,21 @@ class Simulation:
         n = wk.n_owned + wk.halo.n_remote
         return wk.copy_local(self.elevation(wk.x[:n]))
 
-    def _cross(self, points: np.ndarray, other: Work, reach: float):
-        """Neighbours of ``points`` among the sources ``other`` (any pair within reach)."""
-        cells = other.cells
-        if reach > other.reach:
-            cells = build_cells(other.x, other.gid, self.origin, max(reach, 1e-300))
-        lt = np.full(len(points), reach / SUPPORT)
-        return self.cross_search(points, lt, other.x, other.l, cells, exclude_self=False)
+    def _scatter(self, points: np.ndarray, other: Work):
+        """Neighbours of ``points`` among the sources ``other`` whose kernels
+        :math:`W(x - x_j, l_j)` reach them (:math:`r < 2 l_j`)."""
+        return self.cross_search(points, None, other.x, other.l, other.cells, False, True)
 
     def soil_depth_at(self, points: np.ndarray, ws: Work) -> np.ndarray:
         """Summation soil depth :math:`\\sum_j V_j W(x - x_j, l_j)` at ``points``."""
         points = np.ascontiguousarray(points, dtype=np.float64)
-        start, nbr = self._cross(points, ws, ws.reach)
+        start, nbr = self._scatter(points, ws)
         return coupling.summation_depth(points, ws.x, ws.V, ws.l, start, nbr)
 
     def water_surface_at(self, points: np.ndarray, ww: Work):
         """Shepard free surface of the water at ``points`` and whether water reaches them."""
         points = np.ascontiguousarray(points, dtype=np.float64)
-        start, nbr = self._cross(points, ww, ww.reach)
+        start, nbr = self._scatter(points, ww)
         eta, den = coupling.shepard(points, ww.x, ww.V / ww.h, ww.l, ww.eta, start, nbr)
         return eta, den > 0.0
 
@@ -600,7 +597,10 @@ class Simulation:
         reach = max(ww.reach, ws.reach)
         for name, t, o in (("water", ww, ws), ("soil", ws, ww)):
             n = t.n_owned
-            start, nbr = self._cross(t.x[:n], o, reach)
+            cells = o.cells  # a pair within (l_i + l_j), canonical in the larger cells
+            if reach > o.reach:
+                cells = build_cells(o.x, o.gid, self.origin, max(reach, 1e-300))
+            start, nbr = self.cross_search(t.x[:n], t.l[:n], o.x, o.l, cells, False)
             a = coupling.drag_rates(
                 t.x, t.h, t.v, t.V, t.l, o.x, o.h, o.v, o.V, o.l,
                 start, nbr, n, self.drag, self.r, name == "soil",
@@ -787,8 +787,7 @@ class Simulation:
         ww = self.sources("water", xw, vw, hw, width)
         m = ww.n_owned + ww.halo.n_remote
         cells = build_cells(ww.x[:m], ww.gid[:m], self.origin, max(ww.reach, 1e-300))
-        lt = np.full(len(xs), ww.reach / SUPPORT)
-        start, nbr = self.cross_search(xs, lt, ww.x[:m], ww.l[:m], cells, exclude_self=False)
+        start, nbr = self.cross_search(xs, None, ww.x[:m], ww.l[:m], cells, False, True)
         area = ww.V[:m] / ww.h[:m]
         h_w, den = coupling.shepard(xs, ww.x[:m], area, ww.l[:m], ww.h[:m], start, nbr)
         u_w = np.empty((len(xs), self.dim))
