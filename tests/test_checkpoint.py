@@ -11,6 +11,7 @@ MPI, the mpio writer) run under ``mpiexec -n 2 python -m pytest --with-mpi -m mp
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -159,10 +160,54 @@ def test_tree_round_trip_keeps_types(tmp_path):
     assert np.array_equal(back["nested"]["arr"], tree["nested"]["arr"])
     assert ck.run == {"x": []}
     with h5py.File(info.path) as h5:
-        assert h5.attrs["format"] == "parsph-checkpoint" and h5.attrs["format_version"] == 1
+        assert h5.attrs["format"] == "parsph-checkpoint" and h5.attrs["format_version"] == 2
         assert h5["particles/water/h"].attrs["units"] == "m"
         assert h5["simulation/t"].attrs["units"] == "s"
         assert h5["scene/text"][()] == b"[scene]\nname = 'x'\n"  # readable with h5dump
+
+
+def _series_checkpoint(folder, series):
+    return write_checkpoint(
+        folder,
+        seam=SerialSeam(),
+        layers={"water": {"gid": np.arange(3), "h": np.ones(3)}},
+        simulation={"t": 0.5, "steps": 3},
+        run=series,
+        scene={"text": "[scene]\nname = 'x'\n"},
+    )
+
+
+def test_a_float_series_is_one_dataset_and_comes_back_bit_for_bit(tmp_path, monkeypatch):
+    """A monitoring series (lists of (t, value) tuples, appended every step) is one
+    dataset: element by element, 10 000 samples took 10 s to write.  Version 1
+    files, which stored it element by element, still load."""
+    import parsph.io.checkpoint as ck_mod
+
+    t = np.cumsum(np.full(10_000, 0.1 + 0.2)).tolist()
+    series = {
+        "pairs": [(a, math.sin(a) * 1e-300) for a in t],
+        "floats": tuple(t + [-0.0, float("nan"), float("inf")]),
+        "mixed": [(1.0, 2.0), (3.0,)],  # ragged: stays a group
+        "np": [np.float64(1.5), 2.5],  # not all Python floats: stays a group
+    }
+    info = _series_checkpoint(tmp_path / "v2", series)
+    with h5py.File(info.path) as h5:
+        assert h5["run/pairs"].attrs["kind"] == "list:tuple:float"
+        assert h5["run/pairs"].shape == (10_000, 2)
+        assert h5["run/floats"].attrs["kind"] == "tuple:float"
+        assert isinstance(h5["run/mixed"], h5py.Group) and isinstance(h5["run/np"], h5py.Group)
+    for folder in ("v2", "v1"):
+        if folder == "v1":  # the layout of format version 1
+            monkeypatch.setattr(ck_mod, "_pack_floats", lambda obj: None)
+            monkeypatch.setattr(ck_mod, "FORMAT_VERSION", 1)
+            info = _series_checkpoint(tmp_path / folder, series)
+        back = read_checkpoint(info.path).run
+        assert type(back["pairs"]) is list and all(type(p) is tuple for p in back["pairs"])
+        assert back["pairs"] == series["pairs"]
+        assert type(back["floats"]) is tuple
+        got = np.array(back["floats"])
+        assert np.array_equal(got.view(np.int64), np.array(series["floats"]).view(np.int64))
+        assert back["mixed"] == series["mixed"] and type(back["np"][0]) is np.float64
 
 
 @pytest.mark.parametrize(

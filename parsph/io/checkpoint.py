@@ -21,8 +21,13 @@ A tree (``/simulation``, ``/run``, ``/scene``) is stored generically: a dict is
 a group (its key order in attr ``keys``), a list or tuple a group of members
 ``0, 1, ...``, and each leaf (numpy array or scalar, float, int, bool, str,
 None) a dataset with attrs ``kind`` and ``sha256`` (of its bytes; strings are
-fixed-length HDF5 strings, so ``h5dump`` shows the scene text).  Anything
-else is refused with :class:`CheckpointError` naming the path.
+fixed-length HDF5 strings, so ``h5dump`` shows the scene text).  A list or
+tuple of Python floats, or of equal-length tuples of Python floats (a
+monitoring time series), is one float64 dataset of kind ``list:float``,
+``list:tuple:float`` (``tuple:...`` for a tuple): element by element, a
+10 000-sample series took 10 s to write (format version 2; version 1 files,
+which stored such series element by element, still load).  Anything else is
+refused with :class:`CheckpointError` naming the path.
 
 Writers: with h5py built against MPI (``h5py.get_config().mpi``) and more than
 one rank, every rank opens the file with ``driver="mpio"`` and writes the
@@ -53,7 +58,8 @@ from typing import Any, TextIO
 import numpy as np
 
 FORMAT = "parsph-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # version 2 packs float series (version 1 files still load)
 FOLDER = "checkpoints"
 _NAME = re.compile(r"^ckpt_(\d{8,})\.h5$")
 
@@ -255,6 +261,29 @@ def _check_key(key: Any, path: str) -> str:
     return key
 
 
+def _pack_floats(obj: list | tuple) -> tuple[str, np.ndarray] | None:
+    """``(kind, float64 array)`` of a non-empty list/tuple of Python floats or of
+    equal-length tuples of Python floats; ``None`` for anything else."""
+    outer = type(obj).__name__
+    if not obj or type(obj) not in (list, tuple):
+        return None
+    if all(type(v) is float for v in obj):
+        return f"{outer}:float", np.array(obj, dtype=np.float64)
+    k = len(obj[0]) if type(obj[0]) is tuple else 0
+    if k and all(
+        type(v) is tuple and len(v) == k and all(type(e) is float for e in v) for v in obj
+    ):
+        return f"{outer}:tuple:float", np.array(obj, dtype=np.float64)
+    return None
+
+
+def _unpack_floats(kind: str, arr: np.ndarray) -> list | tuple:
+    items = arr.tolist()  # Python floats, bit for bit
+    if kind.endswith(":tuple:float"):
+        items = [tuple(row) for row in items]
+    return items if kind.startswith("list:") else tuple(items)
+
+
 def flatten_tree(obj: Any, path: str = "") -> list[tuple[str, str, Any, str]]:
     """Validate a tree and list its nodes as ``(path, kind, value, sha256)``.
 
@@ -266,6 +295,9 @@ def flatten_tree(obj: Any, path: str = "") -> list[tuple[str, str, Any, str]]:
         out.append((path, "dict", keys, ""))
         for k in keys:
             out += flatten_tree(obj[k], f"{path}/{k}")
+    elif isinstance(obj, (list, tuple)) and (packed := _pack_floats(obj)) is not None:
+        kind, arr = packed
+        out.append((path, kind, arr, _sha(_array_bytes(arr))))
     elif isinstance(obj, (list, tuple)):
         out.append((path, type(obj).__name__, len(obj), ""))
         for i, v in enumerate(obj):
@@ -332,6 +364,8 @@ def _read_tree(node, path: str) -> Any:
         return bytes(arr[()]).decode("utf-8")
     if kind == "ndarray":
         return arr
+    if kind in ("list:float", "tuple:float", "list:tuple:float", "tuple:tuple:float"):
+        return _unpack_floats(kind, arr)
     raise CheckpointError(f"dataset {path} has no known kind ({kind!r})")
 
 
@@ -629,9 +663,10 @@ def _read_open(h5, path: Path) -> Checkpoint:
     if attrs.get("format") != FORMAT:
         raise CheckpointError(f"not a parsph checkpoint (format {attrs.get('format')!r})")
     version = int(attrs.get("format_version", -1))
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise CheckpointError(
-            f"format version {version}, this parsph reads version {FORMAT_VERSION}"
+            f"format version {version}, this parsph reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}"
         )
     if not bool(attrs.get("complete", False)):
         raise CheckpointError("incomplete (the write did not finish)")
