@@ -75,7 +75,8 @@ File layout
 
     [numerics]              # optional: cfl (0 < cfl <= 1), l_factor, alpha, beta,
     cfl = 0.25              #   depth_floor, dt_max, bulk, soil_relax, water_relax,
-                            #   water_relax_width (> 0), edge_noise (parsph.scene.Numerics)
+                            #   water_relax_width (> 0), stretch_cap, edge_noise
+                            #   (parsph.scene.Numerics)
 
     [output]                # optional: every (>= 0, simulated seconds), hdf5,
     every = 1.0             #   vtk, plots, gauges (booleans)
@@ -736,6 +737,7 @@ _NUMERICS_RULES = {
     "soil_relax": (">= 0", lambda v: v >= 0),
     "water_relax": (">= 0", lambda v: v >= 0),
     "water_relax_width": ("> 0", lambda v: v > 0),
+    "stretch_cap": (">= 0", lambda v: v >= 0),
     "edge_noise": (">= 0", lambda v: v >= 0),
     "depth_floor": ("> 0", lambda v: v > 0),
     "dt_max": ("> 0", lambda v: v > 0),

@@ -590,6 +590,13 @@ class Simulation:
                 wk.start, wk.nbr, n, self.g, self.c_lattice, self.num.depth_floor,
             )  # fmt: skip
             accel -= self.g * np.where(bulk, 0.0, drop)[:, None] * deficit
+        if self.num.stretch_cap > 0.0:
+            # a particle stretched to stretch_cap seeding smoothing lengths stops thinning:
+            # a film particle whose l grew to hundreds of metres entered the corrected
+            # gradient of every particle within its reach with its area V/h and its one
+            # surface value, and held up a water mound (lituya at double resolution)
+            cap = self.num.stretch_cap * self.num.l_factor * getattr(self.scene, name).spacing
+            dlnh = np.where(wk.l[:n] >= cap, np.maximum(dlnh, 0.0), dlnh)
         self._check_term(name, x, accel, f"{name} edge term (surface drop at a front)")
         return accel, dlnh
 

@@ -96,3 +96,29 @@ def test_a_particle_alone_spreads_to_at_most_the_cap():
             break
     l = float(sim.smoothing_length(w.V, w.h)[0])
     assert 0.5 * SPREAD_CAP * l0 < l <= 1.05 * SPREAD_CAP * l0, (l, l0, sim.t)
+
+
+@pytest.mark.parametrize("cap", [0.0, 4.0])
+def test_stretch_cap_stops_a_thinning_front(cap):
+    """``numerics.stretch_cap``: a particle stretched to that many seeding smoothing
+    lengths stops thinning.  The Ritter front stretches its particles to 25 seeding
+    l by 2 s; with a cap of 4 none passes it by more than one step's thinning (the
+    midpoint step's stages straddle the cap: 4.32 measured), and the volume stays
+    exact.  Off (0) by default."""
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    sets = {"numerics.stretch_cap": str(cap)} if cap else {}
+    sim = Simulation(resolve("dam-break-dry", sets).scene)
+    w = sim.water
+    l0 = sim.num.l_factor * sim.scene.water.spacing
+    v0 = sim.volume()
+    most = 0.0
+    while sim.t < sim.scene.t_end:
+        sim.step(sim.scene.t_end)
+        most = max(most, float(sim.smoothing_length(w.V, w.h).max()) / l0)
+    if cap:
+        assert cap <= most <= 1.1 * cap, most
+    else:
+        assert most > 20.0, most
+    assert sim.volume() == v0
