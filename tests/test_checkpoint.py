@@ -179,8 +179,9 @@ def _series_checkpoint(folder, series):
 
 def test_a_float_series_is_one_dataset_and_comes_back_bit_for_bit(tmp_path, monkeypatch):
     """A monitoring series (lists of (t, value) tuples, appended every step) is one
-    dataset: element by element, 10 000 samples took 10 s to write.  Version 1
-    files, which stored it element by element, still load."""
+    dataset: element by element, lituya's 5 500 samples at double resolution
+    after 10 s took 10.7 s to write.  Version 1 files, which stored it element by
+    element, still load."""
     import parsph.io.checkpoint as ck_mod
 
     t = np.cumsum(np.full(10_000, 0.1 + 0.2)).tolist()

@@ -24,9 +24,10 @@ None) a dataset with attrs ``kind`` and ``sha256`` (of its bytes; strings are
 fixed-length HDF5 strings, so ``h5dump`` shows the scene text).  A list or
 tuple of Python floats, or of equal-length tuples of Python floats (a
 monitoring time series), is one float64 dataset of kind ``list:float``,
-``list:tuple:float`` (``tuple:...`` for a tuple): element by element, a
-10 000-sample series took 10 s to write (format version 2; version 1 files,
-which stored such series element by element, still load).  Anything else is
+``list:tuple:float`` (``tuple:...`` for a tuple): element by element, the
+5 500 samples of ``lituya``'s gauge series at double resolution after 10 s
+took 10.7 s to write (format version 2; version 1 files, which stored such
+series element by element, still load).  Anything else is
 refused with :class:`CheckpointError` naming the path.
 
 Writers: with h5py built against MPI (``h5py.get_config().mpi``) and more than
