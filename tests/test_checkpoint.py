@@ -198,7 +198,9 @@ def test_a_float_series_is_one_dataset_and_comes_back_bit_for_bit(tmp_path, monk
         assert h5["run/floats"].attrs["kind"] == "tuple:float"
         assert isinstance(h5["run/mixed"], h5py.Group) and isinstance(h5["run/np"], h5py.Group)
     for folder in ("v2", "v1"):
-        if folder == "v1":  # the layout of format version 1
+        if folder == "v1":  # the layout of format version 1 (short: it is slow to write)
+            series = {k: v[:50] for k, v in series.items()}
+            series["floats"] += (-0.0, float("nan"))
             monkeypatch.setattr(ck_mod, "_pack_floats", lambda obj: None)
             monkeypatch.setattr(ck_mod, "FORMAT_VERSION", 1)
             info = _series_checkpoint(tmp_path / folder, series)
