@@ -25,6 +25,19 @@ import numba as nb
 SUPPORT = 2.0  # kernel support in units of the smoothing length
 
 
+@nb.njit(cache=True, inline="always")
+def pair_length(li: float, lj: float) -> float:
+    """Smoothing length of the pair (i, j): :math:`\\bar l_{ij} = (l_i + l_j)/2`.
+
+    The symmetric pair length of variable-l SPH (Rodriguez-Paz & Bonet 2005), so
+    i and j see each other exactly when :math:`r_{ij} < 2 \\bar l_{ij}`.  The
+    symmetric neighbour search, the layer rates, the interfacial drag and the open
+    lines' fits take their kernels at this length (the cross-layer sums at points
+    take the source's own :math:`l_j` instead).
+    """
+    return 0.5 * (li + lj)
+
+
 @nb.njit(cache=True)
 def sigma(dim: int) -> float:
     """Normalisation constant of the cubic spline in ``dim`` dimensions."""

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from parsph.kernels import SUPPORT
+from parsph.kernels import SUPPORT, pair_length
 
 SPLIT = 2  # cells per pair reach
 GIANT = 8.0  # a source is a giant when its l exceeds GIANT times the median l
@@ -242,7 +242,7 @@ def _visit(
 @nb.njit(cache=True)
 def _pair(r2, li, lj, scatter):
     """Whether a pair at squared distance ``r2`` is within reach."""
-    rc = SUPPORT * lj if scatter else SUPPORT * 0.5 * (li + lj)
+    rc = SUPPORT * lj if scatter else SUPPORT * pair_length(li, lj)
     return r2 < rc * rc
 
 

@@ -96,7 +96,7 @@ import numba as nb
 import numpy as np
 
 from parsph.boundaries import GHOST_STRIDE
-from parsph.kernels import SUPPORT, w
+from parsph.kernels import SUPPORT, pair_length, w
 from parsph.neighbours import build_cells, neighbour_list
 
 STAR_DEPTH = 0.0  # centre of the star-state fit, in units of the reach inside the line
@@ -185,7 +185,7 @@ def mls_linear(p, l_t, x, A, l, f, start, nbr, p_eval):
                 dx = x[j, d] - p[g, d]
                 xi[d + 1] = dx / l_t[g]
                 r2 += dx * dx
-            wj = A[j] * w(math.sqrt(r2), 0.5 * (l_t[g] + l[j]), dim)
+            wj = A[j] * w(math.sqrt(r2), pair_length(l_t[g], l[j]), dim)
             for a in range(k):
                 for c in range(k):
                     M[a, c] += wj * xi[a] * xi[c]

@@ -31,6 +31,7 @@ import math
 import numba as nb
 import numpy as np
 
+from parsph.kernels import pair_length
 from parsph.kernels import w as kernel_w
 
 
@@ -108,7 +109,7 @@ def drag_rates(x_t, h_t, v_t, V_t, l_t, x_o, h_o, v_o, V_o, l_o, start, nbr, n_t
         a1 = 0.0
         for k in range(start[i], start[i + 1]):
             j = nbr[k]
-            wij = kernel_w(_distance(x_t, i, x_o, j), 0.5 * (l_t[i] + l_o[j]), dim)
+            wij = kernel_w(_distance(x_t, i, x_o, j), pair_length(l_t[i], l_o[j]), dim)
             if wij == 0.0:
                 continue
             if soil:

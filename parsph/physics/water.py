@@ -65,7 +65,7 @@ import math
 import numba as nb
 import numpy as np
 
-from parsph.kernels import sigma, w
+from parsph.kernels import pair_length, sigma, w
 
 G = 9.81
 M_MIN = 0.5  # smallest kernel moment corrected for: at most a twofold gradient amplification
@@ -172,7 +172,7 @@ def water_rates(
             if r == 0.0:
                 fk[k] = 0.0
                 continue
-            lb = 0.5 * (l[i] + l[j])
+            lb = pair_length(l[i], l[j])
             wv, dw = _w_dwdr(r, lb, dim)
             f = dw / r
             fk[k] = f
