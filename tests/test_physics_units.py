@@ -122,3 +122,31 @@ def test_stretch_cap_stops_a_thinning_front(cap):
     else:
         assert most > 20.0, most
     assert sim.volume() == v0
+
+
+def test_artificial_viscosity_only_takes_energy_out():
+    """``benchmarks/energy_budget.py``: the power of a term is the rates with it minus
+    without it.  Monaghan's viscosity is a sum of opposite pair forces acting on
+    approaching pairs only, so its total power is negative while the Stoker bore
+    compresses the water (single particles may gain); the same rates twice give
+    exactly zero."""
+    import sys
+    from pathlib import Path
+
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    from energy_budget import TERMS, powers, rates_without
+
+    sim = Simulation(resolve("dam-break-wet", {"water.spacing": "0.05"}).scene)
+    while sim.t < 0.5:
+        sim.step(0.5)
+    state = {name: (lay.x, lay.v, lay.h) for name, lay in sim.layers.items()}
+    full = sim.rates(state)
+    p = powers(sim, full, rates_without(sim, TERMS["viscosity"]))["water"]
+    scale = float(np.abs(p).max())
+    assert scale > 0.0
+    assert float(p.sum()) < -0.1 * scale
+    none = powers(sim, full, rates_without(sim, {}))["water"]
+    assert np.all(none == 0.0)
