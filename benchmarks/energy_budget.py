@@ -114,8 +114,8 @@ def budget(path: Path, steps: int, top: int) -> dict:
     sets = " ".join(f"{k}={v}" for k, v in sorted(ck.scene["overrides"].items()))
     run = f"{ck.scene['builtin'] or ck.scene['source']} {sets}".strip()
     row = {"run": run, "checkpoint": path.name, "t": ck.t, "released_J": released}
-    per = "/ energy released" if released > 0 else "W"
-    print(f"{run}, {path.name}: t = {ck.t:.2f} s  ({per}, per s)")
+    per = "in units of the energy released, per s" if released > 0 else "W"
+    print(f"{run}, {path.name}: t = {ck.t:.2f} s  ({per})")
     for term, off in TERMS.items():
         if term == "bulk" and not sim.bulk:
             continue
