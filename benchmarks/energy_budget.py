@@ -1,6 +1,6 @@
 """Energy budget of a run at its checkpoints: which terms of the rates put energy in.
 
-The energy is the one the Lituya scenes report (``lituya.energies``),
+The energy is the one the Lituya scenes report (``parsph.scenes.particle_energies``),
 
 .. math::
 
@@ -50,6 +50,7 @@ import numpy as np
 
 from parsph.io.checkpoint import read_checkpoint
 from parsph.run import resolve_checkpoint
+from parsph.scenes import particle_energies
 from parsph.simulation import Simulation
 
 G = 9.81
@@ -69,14 +70,6 @@ def load(path: Path) -> tuple:
     sim = Simulation(res.scene, base_dir=res.base_dir)
     sim.restore_state(ck.simulation, ck.layers)
     return ck, sim
-
-
-def particle_energy(sim: Simulation, name: str) -> np.ndarray:
-    """Energy of each particle of a layer, J (per metre of width in 1D)."""
-    lay = sim.layers[name]
-    w2 = np.sum(lay.v**2, axis=1) / (sim.cos2(lay.x) if name == "soil" else 1.0)
-    zc = sim.surface(name) - 0.5 * lay.h
-    return getattr(sim.scene, name).density * lay.V * (0.5 * w2 + G * zc)
 
 
 def rates_without(sim: Simulation, off: dict) -> dict:
@@ -135,10 +128,14 @@ def budget(path: Path, steps: int, top: int) -> dict:
                 f"  |v| = {np.linalg.norm(lay.v[i]):.3g}  P = {pi / unit:+.2e}"
             )
     names = [n for n, lay in sim.layers.items() if lay.n]
-    e0, t0 = {n: float(particle_energy(sim, n).sum()) for n in names}, sim.t
+
+    def layer_energy(n: str) -> float:
+        return float(particle_energies(sim, n)[0].sum())
+
+    e0, t0 = {n: layer_energy(n) for n in names}, sim.t
     for _ in range(steps):
         sim.step()
-    layer_rate = {n: (float(particle_energy(sim, n).sum()) - e0[n]) / (sim.t - t0) for n in names}
+    layer_rate = {n: (layer_energy(n) - e0[n]) / (sim.t - t0) for n in names}
     rate = sum(layer_rate.values())
     row["dEdt_measured"] = rate / unit
     for n in ("water", "soil"):

@@ -93,6 +93,7 @@ from parsph.scenes import (
     hyperbolicity_start,
     hyperbolicity_update,
     masses,
+    particle_energies,
 )
 
 G = 9.81
@@ -207,22 +208,15 @@ class Lituya(BuiltinScene):
         return x, w
 
     def energies(self, sim) -> tuple[float, float]:
-        """(total, kinetic) energy of both layers, J per metre of width.
-
-        Total :math:`\\sum \\rho V (|w|^2/2 + g z_c)`, with w the along-bed speed (the
-        soil's |v| / cos(theta)) and z_c the particle's column centre.
-        """
+        """(total, kinetic) energy of both layers, J per metre of width
+        (:func:`parsph.scenes.particle_energies`)."""
         total = kinetic = 0.0
         for name, lay in sim.layers.items():
             if not lay.n:
                 continue
-            rho = getattr(sim.scene, name).density
-            w2 = np.sum(lay.v**2, axis=1)
-            if name == "soil":
-                w2 = w2 / sim.cos2(lay.x)
-            zc = sim.surface(name) - 0.5 * lay.h
-            total += float(np.sum(rho * lay.V * (0.5 * w2 + G * zc)))
-            kinetic += float(np.sum(0.5 * rho * lay.V * w2))
+            e, k = particle_energies(sim, name)
+            total += float(np.sum(e))
+            kinetic += float(np.sum(k))
         return sim.seam.sum(total), sim.seam.sum(kinetic)
 
     def wave(self, sim, x_hi: float) -> tuple[float, float]:
