@@ -53,7 +53,6 @@ from parsph.run import resolve_checkpoint
 from parsph.scenes import particle_energies
 from parsph.simulation import Simulation
 
-G = 9.81
 TERMS = {  # term -> numerics with it switched off
     "edge": {"edge_noise": 1e300},  # clip((|D| l - e0)/e0, 0, 1) = 0
     "viscosity": {"alpha": 0.0, "beta": 0.0},
@@ -93,14 +92,14 @@ def powers(sim: Simulation, full: dict, less: dict) -> dict:
         dl = full[name][1] - less[name][1]
         c2 = sim.cos2(lay.x) if name == "soil" else 1.0
         rho = getattr(sim.scene, name).density
-        out[name] = rho * lay.V * (np.sum(lay.v * da, axis=1) / c2 + 0.5 * G * lay.h * dl)
+        out[name] = rho * lay.V * (np.sum(lay.v * da, axis=1) / c2 + 0.5 * sim.g * lay.h * dl)
     return out
 
 
 def budget(path: Path, steps: int, top: int) -> dict:
     ck, sim = load(path)
     st = ck.run.get("scene_state") or {}
-    released = st.get("e0", 0.0) - st.get("e_min", 0.0) if "e0" in st else 0.0
+    released = st["e0"] - st["e_min"] if "e0" in st else 0.0
     unit = released if released > 0 else 1.0
     state = {name: (lay.x, lay.v, lay.h) for name, lay in sim.layers.items()}
     full = sim.rates(state)
