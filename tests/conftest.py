@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import os
+
+import numba
 import numpy as np
 import pytest
 
 from parsph.run import resolve
 from parsph.simulation import Simulation
+
+
+def pytest_configure(config):
+    # under pytest-xdist each worker process takes a core: one Numba thread each, so
+    # that two workers on two cores do not run four threads (tests that compare
+    # thread counts set their own)
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        numba.set_num_threads(1)
 
 
 def simulate(name: str, **sets):
