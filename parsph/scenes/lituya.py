@@ -275,6 +275,10 @@ class Lituya(BuiltinScene):
             if not force or PROFILE_TIMES[done] <= sim.t - ti:
                 state["profiles"].append((sim.t - ti, self._profile(sim)))
 
+    def _sample_gauges(self, sim, state) -> float:
+        """The free surface at x = 885 m (seed Table 2's gauge); collective."""
+        return float(sim.sample(np.array([[885.0]]), "water")[0, 0])
+
     def on_step(self, sim, state):
         t0, x0, w0 = state["prev_front"]
         x1, w1 = self.front(sim)
@@ -300,7 +304,7 @@ class Lituya(BuiltinScene):
         else:
             state.pop("low_since", None)
         state["runup_any"] = max(state.get("runup_any", -math.inf), up)
-        eta = float(sim.sample(np.array([[885.0]]), "water")[0, 0])
+        eta = self._sample_gauges(sim, state)
         if math.isfinite(eta):
             state["gauge_series"].append((sim.t, eta))
             if eta > state["gauge"][0]:
@@ -401,10 +405,14 @@ class LituyaOpen(Lituya):
         d["numerics"]["bulk"] = False  # the same forms as case A everywhere
         return d
 
-    def on_step(self, sim, state):
-        super().on_step(sim, state)
-        eta = float(sim.sample(np.array([[sim.scene.params["gauge_x"]]]), "water")[0, 0])
-        state.setdefault("gauge_x_series", []).append((sim.t, eta))
+    def _sample_gauges(self, sim, state) -> float:
+        """The 885 m gauge and this case's ``gauge_x`` in one pass (one point when they
+        coincide, as by default); records the ``gauge_x`` series."""
+        gx = float(sim.scene.params["gauge_x"])
+        xs = [885.0] if gx == 885.0 else [885.0, gx]
+        eta = sim.sample(np.array(xs)[:, None], "water")[:, 0]
+        state.setdefault("gauge_x_series", []).append((sim.t, float(eta[-1])))
+        return float(eta[0])
 
     def metrics(self, sim, state):
         m, ref = super().metrics(sim, state)
