@@ -12,7 +12,36 @@ from __future__ import annotations
 import signal
 import time
 
+from numba.core import event
+
 STOP_SIGNALS = ("SIGTERM", "SIGUSR1")
+
+
+class _Compiles(event.Listener):
+    """Counts Numba compilations (the ``numba:compile`` event; loads from the cache
+    are not compilations)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def on_start(self, ev) -> None:
+        self.count += 1
+
+    def on_end(self, ev) -> None:
+        pass
+
+
+_COMPILES: _Compiles | None = None
+
+
+def compile_count() -> int:
+    """How many times Numba has compiled a function in this process since the first
+    call (the counter is installed then)."""
+    global _COMPILES
+    if _COMPILES is None:
+        _COMPILES = _Compiles()
+        event.register("numba:compile", _COMPILES)
+    return _COMPILES.count
 
 
 def parse_walltime(text: str) -> float:
@@ -86,8 +115,10 @@ class WallClock:
         ``time.monotonic()`` at the job's start (default: now).
 
     The run stops when ``elapsed + margin_s + 2 * slowest step + 2 * slowest
-    checkpoint write`` reaches the limit (the first step, which compiles, is
-    left out of the slowest step).
+    checkpoint write`` reaches the limit.  The first step and every step in
+    which Numba compiled (a kernel first met mid-run, such as the neighbour
+    search's giant split) are left out of the slowest step: compiling happens
+    once, and would make the run stop that much too early.
     """
 
     def __init__(self, limit_s: float | None, margin_s: float = 0.0, start: float | None = None):
@@ -98,17 +129,21 @@ class WallClock:
         self.write_s = 0.0
         self._steps = 0
         self._last = time.monotonic()
+        self._compiles = compile_count()
 
     def elapsed(self) -> float:
         return time.monotonic() - self.start
 
     def step_done(self) -> None:
-        """Note the end of a step (the first one, with Numba compilation, is not counted)."""
+        """Note the end of a step (the first one, and any in which Numba compiled, are
+        not counted)."""
         now = time.monotonic()
-        if self._steps > 0:
+        compiles = compile_count()
+        if self._steps > 0 and compiles == self._compiles:
             self.step_s = max(self.step_s, now - self._last)
         self._steps += 1
         self._last = now
+        self._compiles = compiles
 
     def wrote(self, seconds: float) -> None:
         self.write_s = max(self.write_s, seconds)

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import h5py
+import numba
 import numpy as np
 import pytest
 
@@ -61,8 +62,6 @@ DAM = ("dam-break-dry", {"water.spacing": "0.04", "scene.t_end": "0.4", "output.
 def one_thread():
     """One Numba thread (results do not depend on it, tests/test_determinism.py): on a
     busy two-core machine, two-thread parallel regions of these tiny scenes stall."""
-    import numba
-
     before = numba.get_num_threads()
     numba.set_num_threads(1)
     yield
@@ -240,6 +239,34 @@ def test_walltime_parsing_and_clock():
     clock.step_s = 0.6  # 7 + 2 + 1.2 > 10: the next step and a write might not fit
     assert clock.near_limit()
     assert not WallClock(None).near_limit()
+
+
+def test_wall_clock_leaves_out_steps_in_which_numba_compiled():
+    """A kernel first met mid-run compiles once; its step must not become the slowest
+    step, which would stop the run that much too early.  An ordinary slow step counts."""
+    clock = WallClock(100.0)
+    clock.step_done()  # the first step: not counted
+    time.sleep(0.2)
+    clock.step_done()
+    assert clock.step_s >= 0.2  # a slow step without compiling counts
+
+    clock = WallClock(100.0)
+    clock.step_done()
+    clock.step_done()
+
+    @numba.njit  # new to this process: compiles now
+    def fresh(a):
+        return a * 2.0 + 1.0
+
+    t0 = time.monotonic()
+    fresh(1.0)
+    took = time.monotonic() - t0
+    clock.step_done()
+    assert took > 0.05 and clock.step_s < 0.05
+    time.sleep(0.1)
+    fresh(2.0)  # compiled: an ordinary step again
+    clock.step_done()
+    assert clock.step_s >= 0.1
 
 
 # --------------------------------------------------------------------- restart equivalence
