@@ -258,11 +258,10 @@ def test_wall_clock_leaves_out_steps_in_which_numba_compiled():
     def fresh(a):
         return a * 2.0 + 1.0
 
-    t0 = time.monotonic()
     fresh(1.0)
-    took = time.monotonic() - t0
+    time.sleep(0.2)  # a slow step, and it compiled: not counted
     clock.step_done()
-    assert took > 0.05 and clock.step_s < 0.05
+    assert clock.step_s < 0.05
     time.sleep(0.1)
     fresh(2.0)  # compiled: an ordinary step again
     clock.step_done()
