@@ -34,13 +34,14 @@ Writes ``benchmarks/results/fv_bouchut.csv`` (runs) and
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import time
 from pathlib import Path
 
 import numpy as np
 from fv_two_layer import DRY, G, TwoLayerGrid
+
+from parsph.io.tables import write_rows_csv
 
 LENGTH = 10.0
 FRONT_DEPTH = 1e-3  # m, as parsph.scenes.bouchut
@@ -247,11 +248,7 @@ def main() -> None:
         print(f"{d['t_s']:4.1f} {d['solver'][:28]:>28} {qs}")
     out = Path(__file__).parent / "results"
     for name, table in (("fv_bouchut.csv", rows), ("fv_bouchut_deposit.csv", deposits)):
-        with open(out / name, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(table[0]))
-            w.writeheader()
-            w.writerows(table)
-        print(f"wrote {out / name}")
+        print(f"wrote {write_rows_csv(out / name, table, list(table[0]))}")
 
 
 if __name__ == "__main__":

@@ -263,4 +263,7 @@ def test_rows_csv_round_trip(tmp_path):
     path = write_rows_csv(tmp_path / "sub" / "t.csv", rows, ["scene", "error", "n"])
     lines = path.read_text().splitlines()
     assert lines == ["scene,error,n", "a,0.30000000000000004,3", "b,,"]
+    # a NumPy float is written as its number, not as "np.float64(...)"
+    path = write_rows_csv(tmp_path / "np.csv", [{"error": np.float64(0.1) + 0.2}], ["error"])
+    assert path.read_text().splitlines() == ["error", "0.30000000000000004"]
     assert "cpus" in machine_info()
