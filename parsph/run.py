@@ -313,7 +313,7 @@ def run(
             "segments": segments,
             "gauges": _gauge_record(rec),
             "vtk": vtk.entries() if vtk is not None else None,
-            "scene_state": state,
+            "scene_state": b.checkpoint_state(state),
         }
 
     def checkpoint() -> None:
@@ -340,7 +340,7 @@ def run(
 
     if restart is not None:
         rr = restart.run
-        state = rr["scene_state"]
+        state = b.restore_state(sim, rr["scene_state"])
         next_out, snap_index = rr["next_out"], rr["snap_index"]
         if policy.every_time > 0:
             stored = rr["next_checkpoint_time"]
@@ -450,6 +450,6 @@ def run(
         if vtk is not None:
             vtk.close()
         if out.plots and status == "completed":
-            b.plot(sim, out_dir)
+            b.plot(sim, state, out_dir)
         write_summary(out_dir, summary)
     return summary

@@ -195,6 +195,7 @@ class Simulation:
         self._submerged = None
         self._dt_local = math.inf
         self._pending = None  # first error noted on this rank, raised collectively
+        self._derived = {}  # values of the current state, see _reuse
         self.operators = self._assemble()
 
     def _distribute(self) -> None:
@@ -259,6 +260,30 @@ class Simulation:
     def elevation_clamped(self, x: np.ndarray) -> np.ndarray:
         """Terrain elevation at ``x`` moved into the terrain extent (for look-ups past an edge)."""
         return self.terrain.elevation(self._clamp(x))
+
+    def _reuse(self, key: str, deps: tuple, compute):
+        """``compute()``, or the value it gave for the same state.
+
+        A monitoring pass asks for the same derived fields several times per step
+        (the free surface for the wave, the energies and each gauge sample; the
+        layer's ghosts for each sample).  The value is reused while the step count,
+        the time and the arrays ``deps`` it was computed from are unchanged, compared
+        by content, on every rank: the decision is collective, so a collective
+        ``compute`` runs on all ranks or on none.  The caller must not modify what
+        it gets back in place.
+        """
+        clock = (self.steps, self.t)
+        kept = self._derived.get(key)
+        fresh = (
+            kept is not None
+            and kept[0] == clock
+            and all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(kept[1], deps))
+        )
+        if self.seam.min(1.0 if fresh else 0.0) > 0.0:
+            return kept[2]
+        value = compute()
+        self._derived[key] = (clock, tuple(np.array(a, copy=True) for a in deps), value)
+        return value
 
     def _clamp(self, x: np.ndarray) -> np.ndarray:
         lo = np.array([a for a, _ in self.extent])
@@ -769,13 +794,13 @@ class Simulation:
         if len(pts) == 0:
             return out
         # collective: every rank evaluates the gauges in its own region
-        wk = self.sources(name, lay.x, lay.v, lay.h)
-        eta = wk.spread(self.surface(name))
+        deps = (lay.gid, lay.x, lay.v, lay.h, lay.V)
+        if name == "water" and self.soil is not None:
+            deps += (self.soil.gid, self.soil.x, self.soil.h, self.soil.V)
+        wk, vals, l_max = self._reuse(f"sample/{name}", deps, lambda: self._sample_sources(name))
         mine = self.seam.owns(pts)
-        l_max = self.seam.max(float(wk.l.max(initial=0.0)))
         lt = np.full(len(pts), l_max)
         start, nbr = neighbour_list(pts, lt, wk.x, wk.l, wk.cells, exclude_self=False)
-        vals = np.column_stack([eta, wk.h, wk.v])
         area = wk.V / wk.h
         for g in np.flatnonzero(mine):
             js = nbr[start[g] : start[g + 1]]
@@ -786,6 +811,15 @@ class Simulation:
             if wts.sum() > 0:
                 out[g] = wts @ vals[js] / wts.sum()
         return self.seam.pick(out, mine)
+
+    def _sample_sources(self, name: str):
+        """What :meth:`sample` interpolates from: the layer with its ghosts, the
+        values (eta, h, v) at every entry and the largest smoothing length."""
+        lay = self.layers[name]
+        wk = self.sources(name, lay.x, lay.v, lay.h)
+        eta = wk.spread(self.surface(name))
+        l_max = self.seam.max(float(wk.l.max(initial=0.0)))
+        return wk, np.column_stack([eta, wk.h, wk.v]), l_max
 
     def _water_over_soil(self, xs, xw, vw, hw, width: float | None = None):
         """The water's depth and velocity at the soil points ``xs`` (Shepard, over the
@@ -831,10 +865,22 @@ class Simulation:
         return np.where((den > 0.0) & (growth > 1e-6 * scale), growth, 0.0)
 
     def surface(self, name: str = "water") -> np.ndarray:
-        """Top of layer ``name`` at its particles: Z (+ h_s) + h for water, Z + h_s for soil."""
+        """Top of layer ``name`` at its particles: Z (+ h_s) + h for water, Z + h_s for soil.
+
+        Collective (the soil under the water comes from every rank); computed once
+        per state (:meth:`_reuse`), a new array each call.
+        """
+        lay = self.layers[name]
+        deps = (lay.x, lay.h)
+        under = name == "water" and self.soil is not None
+        if under:
+            deps += (self.soil.gid, self.soil.x, self.soil.h, self.soil.V)
+        return self._reuse(f"surface/{name}", deps, lambda: self._surface(name, under)).copy()
+
+    def _surface(self, name: str, under: bool) -> np.ndarray:
         lay = self.layers[name]
         top = lay.h + self.elevation(lay.x)
-        if name == "water" and self.soil is not None:
+        if under:
             ws = self.sources("soil", self.soil.x, self.soil.v, self.soil.h)
             top = top + self.soil_depth_at(lay.x, ws)
         return top

@@ -106,6 +106,8 @@ def assert_same_run(a: Path, b: Path, sa: dict, sb: dict) -> None:
     assert sa["dt_min"] == sb["dt_min"]
     if (Path(a) / "gauges.csv").exists():
         assert (Path(a) / "gauges.csv").read_bytes() == (Path(b) / "gauges.csv").read_bytes()
+    plots = [sorted(p.name for p in Path(d).glob("*.png")) for d in (a, b)]
+    assert plots[0] == plots[1]  # the scene's plots come from its restored state too
 
 
 class StopAfter(StopRequest):
@@ -329,6 +331,42 @@ def test_restart_equivalence_open_boundary(tmp_path):
     full = _run(PULSE, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=150, keep=0))
     assert full["metrics"]["volume_out"] > 0.2  # the pulse's excess volume has left
     again = _restart(_after_outflow(tmp_path / "full"), tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+
+
+# the pulse beside its companion run (the same pulse against a wall, stepped alongside)
+PULSE_COMPARED = ("reflection-1d", {"params.spacing": "0.2"})
+# the Lituya slide into the open-ended bay, coarse, to 3 s (its profile plots come
+# from the monitoring state)
+LITUYA_OPEN = (
+    "lituya-open",
+    {"params.soil_spacing": "4", "params.water_spacing": "8", "params.t_end": "3"},
+)
+
+
+def test_a_companion_run_is_checkpointed_and_restarts_bitwise(tmp_path):
+    """reflection-1d measures its open end against a companion simulation: the
+    checkpoint stores the companion's particles and integrator state, a stop ends
+    ``checkpointed`` with a summary, and the restart continues both bit for bit."""
+    full = _run(PULSE_COMPARED, tmp_path / "full")
+    assert full["metrics"]["wall_reflection_coefficient"] > 0.5  # the companion's wall
+    stopped = _run(PULSE_COMPARED, tmp_path / "cut", stop=StopAfter(300))
+    summary = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    assert stopped["status"] == summary["status"] == "checkpointed"
+    ck = find_good_checkpoint(tmp_path / "cut")
+    assert ck.step == 300
+    assert set(ck.run["scene_state"]["comp"]) == {"layers", "simulation"}
+    again = _restart(ck.path, tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+
+
+def test_restarted_lituya_run_draws_its_profiles(tmp_path):
+    """The Lituya scenes draw their profiles after impact from the monitoring state;
+    a restarted run draws the same plots as the uninterrupted one."""
+    full = _run(LITUYA_OPEN, tmp_path / "full")
+    assert any(p.name.startswith("profile_t") for p in (tmp_path / "full").glob("*.png"))
+    _run(LITUYA_OPEN, tmp_path / "cut", stop=StopAfter(20))
+    again = _restart(find_good_checkpoint(tmp_path / "cut").path, tmp_path / "again")
     assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
 
 

@@ -50,12 +50,23 @@ class BuiltinScene:
     def on_step(self, sim, state: dict[str, Any]) -> None:
         """Called after every step."""
 
+    def checkpoint_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """The monitoring state as a checkpoint stores it (a tree of dicts, lists,
+        arrays and scalars, :mod:`parsph.io.checkpoint`); default: ``state`` itself."""
+        return state
+
+    def restore_state(self, sim, stored: dict[str, Any]) -> dict[str, Any]:
+        """The monitoring state of a restarted run, from what :meth:`checkpoint_state`
+        stored; default: ``stored`` itself."""
+        return stored
+
     def metrics(self, sim, state: dict[str, Any]) -> tuple[dict, dict]:
         """``(metrics, references)`` at the end of the run."""
         return {"mass_rel_change": masses(sim, state)}, {"mass_rel_change": {"max": 1e-12}}
 
-    def plot(self, sim, out_dir) -> list:
-        """PNG plots of the final state; default: a profile (1D) or a depth map (2D)."""
+    def plot(self, sim, state: dict[str, Any], out_dir) -> list:
+        """PNG plots of the final state (``state``: the monitoring state); default: a
+        profile (1D) or a depth map (2D)."""
         from parsph.io import plot_map_2d, plot_profile_1d
 
         lay = sim.water if sim.water is not None else sim.soil

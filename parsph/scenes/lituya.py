@@ -234,7 +234,6 @@ class Lituya(BuiltinScene):
     def start(self, sim):
         state = super().start(sim)
         p = sim.scene.params
-        self._state = state
         xf, wf = self.front(sim)
         e0 = self.energies(sim)[0]
         state.update(
@@ -317,15 +316,12 @@ class Lituya(BuiltinScene):
         state["e_min"] = min(state["e_min"], e)
         self._keep_profile(sim, state)
 
-    def plot(self, sim, out_dir) -> list:
+    def plot(self, sim, state, out_dir) -> list:
         """Profiles of both layers and the free surface after impact (seed Fig. 7), at
         the maximum run-up (Fig. 8), and the final state."""
         from parsph.io import plot_profile_1d
 
-        paths = super().plot(sim, out_dir)
-        state = getattr(self, "_state", None)
-        if state is None:
-            return paths
+        paths = super().plot(sim, state, out_dir)
         xt = np.linspace(*sim.extent[0], 2000)
         zt = sim.elevation(xt[:, None])
         shots = [(f"profile_t{t:05.1f}s.png", t, prof) for t, prof in state["profiles"]]

@@ -120,6 +120,18 @@ class Companion:
         while self.sim.t < t:
             self.sim.step(t)
 
+    def checkpoint_state(self) -> dict:
+        """The companion's particles and integrator state, as a checkpoint stores them."""
+        layers = {name: lay.arrays() for name, lay in self.sim.layers.items()}
+        return {"layers": layers, "simulation": self.sim.checkpoint_state()}
+
+    @classmethod
+    def restored(cls, scene_dict: dict, stored: dict) -> Companion:
+        """The companion of ``scene_dict`` in the state :meth:`checkpoint_state` stored."""
+        comp = cls(scene_dict)
+        comp.sim.restore_state(stored["simulation"], stored["layers"])
+        return comp
+
 
 def _gauge_eta(sim, pts) -> np.ndarray:
     return sim.sample(np.asarray(pts, float))[:, 0]
@@ -142,9 +154,14 @@ class _OpenScene(BuiltinScene):
         """Points sampled in the companion run besides the gauges (``eta_cx``)."""
         return []
 
+    def labels(self, p) -> dict[str, str]:
+        """Legend of the plot: the run, the companion and the second companion."""
+        return {"main": "open boundary", "comp": "wall", "comp2": ""}
+
     def start(self, sim):
         p = self.params(dict(sim.scene.params))
-        state = {"volume0": sim.volume(), "p": p, "t": [], "eta": [], "eta_c": [], "eta_c2": []}
+        state = super().start(sim)
+        state.update(p=p, t=[], eta=[], eta_c=[], eta_c2=[], labels=self.labels(p))
         comp, comp2 = self.companion(p), self.second_companion(p)
         state["comp"] = Companion(comp) if comp is not None else None
         state["comp2"] = Companion(comp2) if comp2 is not None else None
@@ -154,6 +171,23 @@ class _OpenScene(BuiltinScene):
         state["level0"] = p.get("h0", 0.0)
         state["level_dev"] = 0.0
         self.on_step(sim, state)
+        return state
+
+    def checkpoint_state(self, state):
+        """The state with each companion simulation as its particles and integrator
+        state (:meth:`Companion.checkpoint_state`)."""
+        out = dict(state)
+        for key in ("comp", "comp2"):
+            if state.get(key) is not None:
+                out[key] = state[key].checkpoint_state()
+        return out
+
+    def restore_state(self, sim, stored):
+        state = dict(stored)
+        p = state["p"]
+        for key, scene in (("comp", self.companion(p)), ("comp2", self.second_companion(p))):
+            if state.get(key) is not None:
+                state[key] = Companion.restored(scene, state[key])
         return state
 
     def on_step(self, sim, state):
@@ -181,7 +215,6 @@ class _OpenScene(BuiltinScene):
 
     def budget_metrics(self, sim, state):
         """Volume budget metrics of every case: ``(metrics, references, budget)``."""
-        self._last_state = state
         bud = volume_budget(sim)
         m = {"volume_budget_error_rel": bud["error_rel"], "volume_out": bud["volume_out"]}
         return m, {"volume_budget_error_rel": {"max": 1e-12}}, bud
@@ -207,10 +240,9 @@ class _OpenScene(BuiltinScene):
         """Gauge series of the second companion, or None."""
         return np.asarray(state["eta_c2"]) if state.get("eta_c2") else None
 
-    def plot(self, sim, out_dir):
-        paths = super().plot(sim, out_dir)
-        state = getattr(self, "_last_state", None)
-        if state is None or not state["t"]:
+    def plot(self, sim, state, out_dir):
+        paths = super().plot(sim, state, out_dir)
+        if not state["t"]:
             return paths
         import matplotlib
 
@@ -219,13 +251,13 @@ class _OpenScene(BuiltinScene):
 
         t, eta, eta_c = self.series(state)
         fig, ax = plt.subplots(figsize=(8, 4))
-        lvl = state["level0"]
-        ax.plot(t, eta[:, 0] - lvl, label=f"{self.label_main} (gauge {self.gauge_names[0]})")
+        lvl, label = state["level0"], state["labels"]
+        ax.plot(t, eta[:, 0] - lvl, label=f"{label['main']} (gauge {self.gauge_names[0]})")
         if eta_c is not None:
-            ax.plot(t, eta_c[:, 0] - lvl, "--", label=self.label_comp)
+            ax.plot(t, eta_c[:, 0] - lvl, "--", label=label["comp"])
         eta_c2 = self.series2(state)
         if eta_c2 is not None:
-            ax.plot(t, eta_c2[:, 0] - lvl, ":", label=self.label_comp2)
+            ax.plot(t, eta_c2[:, 0] - lvl, ":", label=label["comp2"])
         if state.get("eta_cx") and eta_c is not None:
             ax.plot(t, eta_c[:, 0] + np.asarray(state["eta_cx"])[:, 0] - 2 * lvl, "-.", lw=0.8,
                     label="wall by images: reference + its value at the gauge's image")  # fmt: skip
@@ -244,10 +276,6 @@ class _OpenScene(BuiltinScene):
         fig.savefig(path, dpi=120)
         plt.close(fig)
         return paths + [path]
-
-    label_main = "open boundary"
-    label_comp = "wall"
-    label_comp2 = ""
 
 
 # ---------------------------------------------------------------------------
@@ -338,11 +366,12 @@ class Reflection1D(_OpenScene):
         if p["case"] == "pulse":
             c0 = math.sqrt(G * p["h0"])
             state["t_split"] = (45.0 - 15.0) / c0
-        if p["case"] == "bore":
-            self.label_main, self.label_comp = "open end at x = 30 m", "reference: channel 60 m"
-        else:
-            self.label_main, self.label_comp = "open end", "wall"
         return state
+
+    def labels(self, p):
+        if p["case"] == "bore":
+            return {"main": "open end at x = 30 m", "comp": "reference: channel 60 m", "comp2": ""}
+        return {"main": "open end", "comp": "wall", "comp2": ""}
 
     def on_step(self, sim, state):
         super().on_step(sim, state)
@@ -602,10 +631,14 @@ class Reflection2D(_OpenScene):
             state["t_split"] = (20.0 - 12.0) / math.sqrt(2.0) / c0
         elif p["case"] == "curved":
             state["t_split"] = 8.0 / c0
-        self.label_main = "open line" if p["end"] == "open" else p["end"]
-        self.label_comp = "reference: walls far away (incident wave alone)"
-        self.label_comp2 = "wall case: the line as a wall"
         return state
+
+    def labels(self, p):
+        return {
+            "main": "open line" if p["end"] == "open" else p["end"],
+            "comp": "reference: walls far away (incident wave alone)",
+            "comp2": "wall case: the line as a wall",
+        }
 
     @staticmethod
     def wall_sum(p) -> float:
@@ -705,7 +738,6 @@ class InflowChannel(_OpenScene):
         state.setdefault("h", []).append(s[1])
 
     def metrics(self, sim, state):
-        self._last_state = state
         p = state["p"]
         bud = volume_budget(sim)
         t = np.asarray(state["t"])
@@ -730,8 +762,8 @@ class InflowChannel(_OpenScene):
         }
         return m, ref
 
-    def plot(self, sim, out_dir):
-        return BuiltinScene.plot(self, sim, out_dir)
+    def plot(self, sim, state, out_dir):
+        return BuiltinScene.plot(self, sim, state, out_dir)
 
 
 __all__ = ["InflowChannel", "Reflection1D", "Reflection2D", "volume_budget"]
