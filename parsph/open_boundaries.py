@@ -601,7 +601,10 @@ class OpenBoundaries:
         Owned particles stay first.  Walls may mirror the result again (corners).
         """
         parts = [own]
-        self.active = np.zeros(len(own["x"]), bool)
+        n = len(own["x"])
+        self.active = np.zeros(n, bool)
+        self.eta_b = np.full(n, np.nan)  # set by the open lines, if any
+        self.v_b = np.full((n, self.dim), np.nan)
         if self.lines:
             g = self._lattice_ghosts(own, reach, t)
             if g is not None:
@@ -659,8 +662,6 @@ class OpenBoundaries:
         owned particles that see them (:attr:`active`, :attr:`eta_b`, :attr:`v_b`)."""
         x = own["x"]
         net = self.net
-        self.eta_b = np.full(len(x), np.nan)
-        self.v_b = np.full((len(x), self.dim), np.nan)
         if len(x) == 0:
             return None
         k, _, dist, foot, inward, out = net.locate(x)

@@ -257,6 +257,27 @@ def test_inflow_ids_deterministic():
     assert sim.open["water"].volume_in == pytest.approx(math.fsum(sim.water.V), rel=1e-15)
 
 
+def test_inflow_into_a_closed_channel():
+    """An inflow needs no open line: a sloping channel with a wall at its foot and an
+    inflow at its head fills, and its volume is what came in."""
+    scene = scene_from_dict(
+        {
+            "scene": {"name": "fill", "dim": 1, "t_end": 0.5},
+            "terrain": {"extent": [[0.0, 10.0]], "expr": "0.05*x"},
+            "water": {"spacing": 0.1, "regions": [{"kind": "all", "level": 0.3}]},
+            "walls": [{"points": [[0.0]]}],
+            "inflow": [{"points": [[10.0]], "discharge": 0.1}],
+        }
+    )
+    sim = Simulation(scene)
+    v0 = sim.volume("water")
+    while sim.t < scene.t_end:
+        sim.step(scene.t_end)
+    v_out, v_in = sim.open_volumes("water")
+    assert v_out == 0.0 and v_in > 0.0
+    assert sim.volume("water") == pytest.approx(v0 + v_in, rel=1e-12)
+
+
 @pytest.mark.slow
 def test_reflection_1d_pulse():
     _, m, _ = simulate("reflection-1d")
