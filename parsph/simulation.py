@@ -693,6 +693,12 @@ class Simulation:
         s0 = {name: (lay.x, lay.v, lay.h) for name, lay in self.layers.items()}
         r0 = self.rates(s0)
         dt_cfl = self.num.cfl * self.seam.min(self._dt_local)
+        if not dt_cfl > 0.0:  # dt is global: every rank raises
+            raise SimulationError(
+                f"time step is {dt_cfl:.3g} s at t={self.t:.6g} s: a wave or particle "
+                "speed is not finite",
+                {"term": "dt"},
+            )
         if self.dt_cfl_first is None:
             self.dt_cfl_first = dt_cfl
         dt = min(dt_cfl, self.num.dt_max)

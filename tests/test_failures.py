@@ -30,3 +30,20 @@ def test_nan_is_detected_and_reported(tmp_path, monkeypatch):
     assert "non-finite" in s["message"] and "gid=" in s["message"]
     assert "water momentum" in s["message"]
     assert (out / "failure.h5").exists()
+
+
+def test_an_overflowing_speed_fails_instead_of_stalling(tmp_path):
+    """A speed of 1e200 m/s overflows the CFL limit to a zero step: the run fails at
+    once (before, the collapse check, relative to the first step, never fired and the
+    run stepped by 0 s forever)."""
+    out = tmp_path / "run"
+    sets = ["water.spacing=0.1", "water.regions[0].velocity=[1e200]", "scene.t_end=0.1"]
+    code = main(
+        ["run", "dam-break-dry", "--out", str(out), "--quiet"]
+        + [a for s in sets for a in ("--set", s)]
+    )
+    assert code == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and s["steps"] == 0
+    assert "time step is 0 s" in s["message"]
+    assert (out / "failure.h5").exists()
