@@ -4,6 +4,7 @@ and ``parsph restart CHECKPOINT [--until T]``."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -13,35 +14,87 @@ DEFAULT_SCENE = "dam-break-dry"
 _STARTED = time.monotonic()  # the wall-time limit counts from here (process start)
 
 
+def _count(lowest: int):
+    """argparse type: an integer >= ``lowest``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < lowest:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lowest}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _seconds(positive: bool):
+    """argparse type: a finite time in s, > 0 (``positive``) or >= 0."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)):
+            bound = "> 0" if positive else ">= 0"
+            raise argparse.ArgumentTypeError(f"must be a finite time {bound} in s, got {text!r}")
+        return value
+
+    return parse
+
+
+def _walltime(text: str) -> float:
+    """argparse type: ``--walltime`` in seconds (:func:`parsph.stopping.parse_walltime`)."""
+    from parsph.stopping import parse_walltime
+
+    try:
+        seconds = parse_walltime(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    if seconds <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a wall time > 0, got {text!r}")
+    return seconds
+
+
 def _add_run_control(r: argparse.ArgumentParser) -> None:
     """Options shared by ``run`` and ``restart``: threads, checkpoints, wall time."""
     r.add_argument(
         "--threads",
-        type=int,
+        type=_count(1),
         default=None,
         help="Numba threads per rank (default: NUMBA_NUM_THREADS or 1)",
     )
     r.add_argument("--quiet", action="store_true", help="no progress output")
     c = r.add_argument_group("checkpoints (written to OUT/checkpoints)")
     c.add_argument(
-        "--checkpoint-every-steps", type=int, default=0, metavar="N", help="after every N steps"
+        "--checkpoint-every-steps",
+        type=_count(0),
+        default=0,
+        metavar="N",
+        help="after every N steps",
     )
     c.add_argument(
         "--checkpoint-every-time",
-        type=float,
+        type=_seconds(False),
         default=0.0,
         metavar="T",
         help="every T s of simulated time",
     )
     c.add_argument(
         "--checkpoint-every-wall",
-        type=float,
+        type=_seconds(False),
         default=0.0,
         metavar="T",
         help="every T s of wall time",
     )
     c.add_argument(
-        "--checkpoint-keep", type=int, default=3, metavar="K", help="keep the last K (0: all)"
+        "--checkpoint-keep",
+        type=_count(0),
+        default=3,
+        metavar="K",
+        help="keep the last K (0: all)",
     )
     c.add_argument(
         "--checkpoint-writer",
@@ -51,13 +104,14 @@ def _add_run_control(r: argparse.ArgumentParser) -> None:
     )
     c.add_argument(
         "--walltime",
+        type=_walltime,
         default=None,
         metavar="HH:MM:SS",
         help="checkpoint and stop (status checkpointed) before this wall time is used up",
     )
     c.add_argument(
         "--walltime-margin",
-        type=float,
+        type=_seconds(False),
         default=60.0,
         metavar="S",
         help="safety margin in s before the --walltime limit, on top of twice the slowest "
@@ -96,7 +150,9 @@ def _parser() -> argparse.ArgumentParser:
         help="continue a run from a checkpoint (a file, or a run or checkpoints folder)",
     )
     rs.add_argument("checkpoint", type=Path, help="checkpoint file or folder")
-    rs.add_argument("--until", type=float, default=None, metavar="T", help="new end time (s)")
+    rs.add_argument(
+        "--until", type=_seconds(True), default=None, metavar="T", help="new end time (s)"
+    )
     rs.add_argument(
         "--out", type=Path, default=None, help="output folder (default: the checkpoint's run)"
     )
@@ -122,11 +178,11 @@ def _error(seam, err) -> int:
 
 
 def _run(args) -> int:
-    from parsph.io.checkpoint import CheckpointError
+    from parsph.io.checkpoint import CheckpointError, choose_writer
     from parsph.parallel import make_seam
     from parsph.scene import SceneError
     from parsph.scene_io import parse_set_args
-    from parsph.stopping import StopRequest, WallClock, parse_walltime
+    from parsph.stopping import StopRequest, WallClock
 
     stop = StopRequest().install()  # before the slow imports: a signal is never lost
     seam = make_seam()
@@ -143,7 +199,7 @@ def _run(args) -> int:
         resolve,
         resolve_checkpoint,
         run,
-        same_scene,
+        scene_differences,
     )
 
     restart = None
@@ -155,8 +211,8 @@ def _run(args) -> int:
             keep=args.checkpoint_keep,
             writer=args.checkpoint_writer,
         )
-        limit = parse_walltime(args.walltime) if args.walltime else None
-        clock = WallClock(limit, args.walltime_margin, start=_STARTED)
+        choose_writer(seam, policy.writer)  # an unavailable writer is an error now, not later
+        clock = WallClock(args.walltime, args.walltime_margin, start=_STARTED)
         if args.command == "restart":
             restart = load_checkpoint(args.checkpoint, seam)
             if restart is None:
@@ -170,15 +226,34 @@ def _run(args) -> int:
                 restart = load_checkpoint(out, seam)
                 if restart is not None:
                     stored = resolve_checkpoint(restart).scene
-                    if not same_scene(stored, resolved.scene):
+                    differ = scene_differences(stored, resolved.scene)
+                    if differ:
                         raise CheckpointError(
                             f"{restart.path} was written for a different scene than "
-                            f"'{args.scene}' with these --set values; use 'parsph restart' "
-                            "or another --out"
+                            f"'{args.scene}' with these --set values (they differ in "
+                            f"{', '.join(differ)}; only the end time may change, and a "
+                            "built-in scene's through --set scene.t_end=T); use 'parsph "
+                            "restart' or another --out"
                         )
-                    resolved = resolve_checkpoint(restart, resolved.scene.t_end)
+                done = _completed_to(out, resolved.scene)
+                if done is not None:
+                    if seam.is_root:
+                        print(
+                            f"parsph: {out} holds a completed run of {resolved.scene.name} to "
+                            f"t = {done:g} s (summary.json); nothing to do "
+                            "(a later scene.t_end continues it, another --out runs it again)",
+                            file=sys.stderr,
+                        )
+                    return 0
+                if restart is not None:
+                    resolved = resolve_checkpoint(restart, resolved.scene.t_end, "scene.t_end")
                 elif seam.is_root:
                     print(f"parsph: no checkpoint in {out}, starting at t = 0", file=sys.stderr)
+        for folder in (out, *out.parents):  # the first that exists must be a folder
+            if folder.exists():
+                if not folder.is_dir():
+                    raise SceneError("--out", f"{folder} exists and is not a folder")
+                break
         from parsph.simulation import check_ranks
 
         check_ranks(resolved.scene, seam.size)  # every rank decides alike: no abort needed
@@ -232,6 +307,22 @@ def _run(args) -> int:
         if summary.get("message"):
             print(f"  {summary['message']}")
     return 0 if summary["status"] in ("completed", "checkpointed") else 1
+
+
+def _completed_to(out: Path, scene) -> float | None:
+    """The time to which ``out/summary.json`` says a run of ``scene`` (by name)
+    completed, if that is its end time or later; else None."""
+    import json
+
+    try:
+        summary = json.loads((Path(out) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(summary, dict) or summary.get("status") != "completed":
+        return None
+    t = summary.get("t_end")
+    ok = summary.get("scene") == scene.name and isinstance(t, (int, float)) and t >= scene.t_end
+    return float(t) if ok else None
 
 
 def _run_folder(checkpoint: Path) -> Path:

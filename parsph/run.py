@@ -14,6 +14,7 @@ Output folder layout (``--out DIR``, default ``runs/<scene>``)::
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -126,9 +127,10 @@ def scene_record(resolved: Resolved) -> dict:
     }
 
 
-def resolve_checkpoint(ck, until: float | None = None) -> Resolved:
+def resolve_checkpoint(ck, until: float | None = None, what: str = "--until") -> Resolved:
     """The scene a checkpoint was written for, rebuilt from its stored TOML text, with
-    its built-in scene object (for the metrics); ``until`` replaces ``t_end``."""
+    its built-in scene object (for the metrics); ``until`` replaces ``t_end`` (``what``:
+    where the user gave it, for the error message)."""
     from parsph.scene_io import load_scene
 
     rec = ck.scene
@@ -136,8 +138,12 @@ def resolve_checkpoint(ck, until: float | None = None) -> Resolved:
     scene = load_scene(rec["text"], base_dir=base_dir)
     scene = dataclasses.replace(scene, source=rec["source"])
     if until is not None:
+        if not math.isfinite(until):
+            raise SceneError(what, f"must be a finite time in s, got {until}")
         if until < ck.t:
-            raise SceneError("--until", f"{until} s is before the checkpoint time {ck.t} s")
+            raise SceneError(
+                what, f"{until} s is before the time of the newest checkpoint, {ck.t} s"
+            )
         scene = dataclasses.replace(scene, t_end=float(until))
     check_runtime(scene)
     scenes = registry()
@@ -147,14 +153,24 @@ def resolve_checkpoint(ck, until: float | None = None) -> Resolved:
     return Resolved(scene, b, base_dir, dict(rec["overrides"]))
 
 
-def same_scene(a: Scene, b: Scene) -> bool:
-    """True when two scenes differ at most in ``t_end`` and ``source`` (resuming a run)."""
+def scene_differences(a: Scene, b: Scene) -> list[str]:
+    """The dotted keys of the scene tables in which ``a`` and ``b`` differ, ``t_end``
+    and ``source`` aside (what resuming a run may change)."""
+    import tomllib
+
     from parsph.scene_io import scene_to_toml
 
-    def norm(s: Scene) -> str:
-        return scene_to_toml(dataclasses.replace(s, t_end=0.0))
+    def tables(s: Scene) -> dict:
+        return tomllib.loads(scene_to_toml(dataclasses.replace(s, t_end=0.0)))
 
-    return norm(a) == norm(b)
+    def diff(x, y, path: str) -> list[str]:
+        if isinstance(x, dict) and isinstance(y, dict):
+            return [
+                d for k in sorted(set(x) | set(y)) for d in diff(x.get(k), y.get(k), f"{path}.{k}")
+            ]
+        return [] if x == y else [path.lstrip(".")]
+
+    return diff(tables(a), tables(b), "")
 
 
 def load_checkpoint(target: Path, seam: Seam):

@@ -9,6 +9,7 @@ ends the run with a checkpoint and status "checkpointed".
 
 from __future__ import annotations
 
+import math
 import signal
 import time
 
@@ -46,14 +47,18 @@ def compile_count() -> int:
 
 def parse_walltime(text: str) -> float:
     """Seconds of ``[[D-]HH:]MM:SS`` or plain seconds (SLURM's ``--time`` forms)."""
-    text = str(text).strip()
+    given = text = str(text).strip()
+    bad = ValueError(f"wall time must be [[D-]HH:]MM:SS or seconds, got {given!r}")
     days = 0
-    if "-" in text:
-        d, text = text.split("-", 1)
-        days = int(d)
-    parts = [float(p) for p in text.split(":")]
-    if not 1 <= len(parts) <= 3 or any(p < 0 for p in parts):
-        raise ValueError(f"wall time must be HH:MM:SS, got {text!r}")
+    try:
+        if "-" in text:
+            d, text = text.split("-", 1)
+            days = int(d)
+        parts = [float(p) for p in text.split(":")]
+    except ValueError:
+        raise bad from None
+    if days < 0 or not 1 <= len(parts) <= 3 or not all(0 <= p < math.inf for p in parts):
+        raise bad
     seconds = 0.0
     for p in parts:
         seconds = seconds * 60 + p

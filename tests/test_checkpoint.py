@@ -234,8 +234,9 @@ def test_walltime_parsing_and_clock():
     assert parse_walltime("01:02:03") == 3723
     assert parse_walltime("2-00:00:10") == 2 * 86400 + 10
     assert parse_walltime("90") == 90
-    with pytest.raises(ValueError):
-        parse_walltime("1:2:3:4")
+    for bad in ("1:2:3:4", "abc", "-00:01:00", "nan", "1:inf", "1-"):
+        with pytest.raises(ValueError, match="wall time must be"):
+            parse_walltime(bad)
     clock = WallClock(10.0, margin_s=2.0, start=time.monotonic() - 7.0)
     assert not clock.near_limit()
     clock.step_s = 0.6  # 7 + 2 + 1.2 > 10: the next step and a write might not fit
@@ -390,14 +391,26 @@ def test_resume_from_cli_and_scene_mismatch(tmp_path, capsys):
     base = ["run", "dam-break-dry", "--out", out, "--quiet"]
     sets = sum((["--set", f"{k}={v}"] for k, v in DAM[1].items()), [])
     assert main(base + sets + ["--checkpoint-every-steps", "40"]) == 0
-    first = json.loads((tmp_path / "r" / "summary.json").read_text())
+    summary = tmp_path / "r" / "summary.json"
+    done = summary.read_bytes()
+    first = json.loads(done)
+    # a completed run is not run again (a resubmitted job that had finished)
+    assert main(base + sets + ["--resume"]) == 0
+    assert "completed run of dam-break-dry" in capsys.readouterr().err
+    assert summary.read_bytes() == done
+    summary.unlink()  # as if the job had been killed after its last checkpoint
     assert main(base + sets + ["--resume"]) == 0  # resumes from the last checkpoint
-    second = json.loads((tmp_path / "r" / "summary.json").read_text())
+    second = json.loads(summary.read_text())
     assert second["restarted_from"].endswith(f"ckpt_{first['steps'] // 40 * 40:08d}.h5")
     assert second["metrics"] == first["metrics"] and second["steps"] == first["steps"]
     bad = base + sets + ["--set", "water.spacing=0.05", "--resume"]
     assert main(bad) == 2
-    assert "different scene" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "different scene" in err and "differ in water.spacing;" in err
+    early = base + sets + ["--set", "scene.t_end=0.1", "--resume"]
+    summary.unlink()
+    assert main(early) == 2  # before the newest checkpoint, named as the user gave it
+    assert "scene field 'scene.t_end'" in capsys.readouterr().err
 
 
 def test_every_builtin_scene_is_rebuilt_from_its_checkpoint_record():

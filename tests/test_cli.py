@@ -125,6 +125,52 @@ def test_bad_input_clear_error_and_nothing_written(tmp_path, capsys, bad, field)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
 
 
+@pytest.mark.parametrize(
+    "option",
+    [
+        ["--threads", "0"],
+        ["--checkpoint-every-steps", "-1"],
+        ["--checkpoint-every-time", "nan"],
+        ["--checkpoint-every-wall", "-5"],
+        ["--checkpoint-keep", "-1"],
+        ["--walltime", "abc"],
+        ["--walltime", "0"],
+        ["--walltime-margin", "inf"],
+    ],
+)
+def test_bad_option_is_an_error_naming_it(tmp_path, capsys, option):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stop:
+        main(["run", "dam-break-dry", "--out", str(out), "--quiet", *option])
+    assert stop.value.code == 2
+    assert f"argument {option[0]}:" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_restart_until_must_be_a_finite_time(tmp_path, capsys):
+    for until in ("nan", "inf", "0"):
+        with pytest.raises(SystemExit) as stop:
+            main(["restart", str(tmp_path), "--until", until])
+        assert stop.value.code == 2
+        assert "argument --until: must be a finite time > 0" in capsys.readouterr().err
+
+
+def test_out_that_is_a_file_is_an_error(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    for out in (afile, afile / "sub"):
+        assert main(["run", "dam-break-dry", "--out", str(out), "--quiet"]) == 2
+        assert f"{afile} exists and is not a folder" in capsys.readouterr().err
+    assert afile.read_text() == "mine"
+
+
+def test_unavailable_checkpoint_writer_is_an_error_before_the_run(tmp_path, capsys):
+    out = tmp_path / "run"  # one rank cannot write through mpio, with or without MPI h5py
+    assert main(["run", "dam-break-dry", "--out", str(out), "--checkpoint-writer", "mpio"]) == 2
+    assert "checkpoint writer 'mpio' is not available" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_unknown_scene_and_override(capsys):
     assert main(["run", "dam-brake-dry", "--quiet"]) == 2
     assert "did you mean 'dam-break-dry'" in capsys.readouterr().err
