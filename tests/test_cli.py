@@ -171,6 +171,22 @@ def test_unavailable_checkpoint_writer_is_an_error_before_the_run(tmp_path, caps
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "scene, setting, message",
+    [
+        ("sliding-layer", "params.delta=abc", "'params.delta': must be a number, got 'abc'"),
+        ("lake-at-rest", "params.emerged=maybe", "'params.emerged': must be true or false"),
+        ("reflection-2d", "params.segments=2.5", "'params.segments': must be an integer"),
+        ("bouchut-lake", "params.right_end=3", "'params.right_end': must be a word, got 3"),
+    ],
+)
+def test_builtin_parameter_of_the_wrong_type(tmp_path, capsys, scene, setting, message):
+    out = tmp_path / "run"
+    assert main(["run", scene, "--set", setting, "--out", str(out), "--quiet"]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_unknown_scene_and_override(capsys):
     assert main(["run", "dam-brake-dry", "--quiet"]) == 2
     assert "did you mean 'dam-break-dry'" in capsys.readouterr().err

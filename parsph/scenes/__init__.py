@@ -36,7 +36,7 @@ class BuiltinScene:
                     f"unknown parameter of scene '{self.name}'"
                     f"{hint}; known: {', '.join(sorted(p))}",
                 )
-            p[k] = type(p[k])(v) if isinstance(p[k], float) and isinstance(v, int) else v
+            p[k] = _typed(f"params.{k}", p[k], v)
         return p
 
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
@@ -100,6 +100,28 @@ class BuiltinScene:
 
     def exact_profile(self, sim):
         return None
+
+
+def _typed(field: str, default: Any, value: Any) -> Any:
+    """``value`` of a built-in scene parameter, of its default's type (an integer
+    stands for a float); a :class:`~parsph.scene.SceneError` naming ``field`` if not."""
+    from parsph.scene import SceneError
+
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        ok, kind = isinstance(value, bool), "true or false"
+    elif isinstance(default, int):
+        ok, kind = number and isinstance(value, int), "an integer"
+    elif isinstance(default, float):
+        ok, kind = number, "a number"
+        value = float(value) if ok else value
+    elif isinstance(default, str):
+        ok, kind = isinstance(value, str), "a word"
+    else:
+        ok, kind = True, ""
+    if not ok:
+        raise SceneError(field, f"must be {kind}, got {value!r}")
+    return value
 
 
 def mass_rel_change(sim, state, name: str = "water") -> float:
