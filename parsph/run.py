@@ -113,11 +113,38 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
 
 
+def input_files(scene: Scene, base_dir=None) -> dict[str, Path]:
+    """The files a scene reads, by the field that names them: the DEM and the depth
+    rasters (as the terrain and the seeding open them, relative to ``base_dir``)."""
+    files = {}
+    if scene.terrain.dem:
+        files["terrain.dem"] = scene.terrain.dem
+    for name in ("water", "soil"):
+        layer = getattr(scene, name)
+        for i, region in enumerate(layer.regions if layer is not None else ()):
+            if region.raster:
+                files[f"{name}.regions[{i}].raster"] = region.raster
+    return {k: Path(base_dir or ".") / v for k, v in files.items()}
+
+
+def _file_sha256(path: Path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def scene_record(resolved: Resolved) -> dict:
-    """What a checkpoint stores to rebuild ``resolved`` (see :func:`resolve_checkpoint`)."""
+    """What a checkpoint stores to rebuild ``resolved`` (see :func:`resolve_checkpoint`),
+    with the SHA-256 of each file the scene reads (a restart refuses a changed one)."""
     from parsph.scene_io import scene_to_toml
 
+    inputs = input_files(resolved.scene, resolved.base_dir)
     return {
+        "inputs": {k: _file_sha256(path) for k, path in inputs.items()},
         "name": resolved.scene.name,
         "text": scene_to_toml(resolved.scene),
         "source": resolved.scene.source,
@@ -137,6 +164,15 @@ def resolve_checkpoint(ck, until: float | None = None, what: str = "--until") ->
     base_dir = Path(rec["base_dir"]) if rec["base_dir"] else None
     scene = load_scene(rec["text"], base_dir=base_dir)
     scene = dataclasses.replace(scene, source=rec["source"])
+    stored = rec.get("inputs", {})  # checkpoints before 0.1.0's input checksums have none
+    for key, path in input_files(scene, base_dir).items():
+        if key in stored and _file_sha256(path) != stored[key]:
+            raise SceneError(
+                key,
+                f"{path} has changed since the checkpoint was written (its SHA-256 "
+                "differs): the run cannot continue on other input; restore the file or "
+                "start the run again",
+            )
     if until is not None:
         if not math.isfinite(until):
             raise SceneError(what, f"must be a finite time in s, got {until}")

@@ -441,6 +441,32 @@ def test_scene_file_restart(tmp_path):
     assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
 
 
+def test_restart_refuses_a_changed_input_file(tmp_path):
+    """The checkpoint holds the SHA-256 of the DEM the run read: a restart on the same
+    file continues bit for bit, one on an edited file is refused, naming the field."""
+    from parsph.scene import SceneError
+    from parsph.terrain import write_esri_ascii
+
+    x = np.arange(8) * 1.0
+    Z = np.tile(0.05 * x, (6, 1))
+    write_esri_ascii(tmp_path / "bed.asc", 0.0, 0.0, 1.0, Z)
+    (tmp_path / "basin.toml").write_text(
+        '[scene]\nname = "basin"\ndim = 2\nt_end = 0.3\n[terrain]\ndem = "bed.asc"\n'
+        '[water]\nspacing = 0.25\n[[water.regions]]\nkind = "box"\nlo = [1.0, 1.0]\n'
+        "hi = [3.0, 4.0]\ndepth = 0.2\n"
+    )
+    case = (str(tmp_path / "basin.toml"), {})
+    full = _run(case, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=4, keep=0))
+    assert full["steps"] > 4
+    mid = list_checkpoints(tmp_path / "full")[0]
+    assert set(read_checkpoint(mid).scene["inputs"]) == {"terrain.dem"}
+    again = _restart(mid, tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+    write_esri_ascii(tmp_path / "bed.asc", 0.0, 0.0, 1.0, Z + 0.01)
+    with pytest.raises(SceneError, match="terrain.dem.*has changed since the checkpoint"):
+        resolve_checkpoint(read_checkpoint(mid))
+
+
 def _odd_scene():
     """DAM whose monitoring state holds something a checkpoint cannot store."""
     r = resolve(*DAM)

@@ -15,7 +15,8 @@ One file per checkpoint, ``<run>/checkpoints/ckpt_<step>.h5``::
                            histories, the built-in scene's monitoring state
     /scene/                the resolved scene as TOML text (re-read on restart),
                            the original source text, the built-in scene's name,
-                           the ``--set`` overrides, the base folder
+                           the ``--set`` overrides, the base folder, the
+                           SHA-256 of each input file (DEM, depth rasters)
 
 A tree (``/simulation``, ``/run``, ``/scene``) is stored generically: a dict is
 a group (its key order in attr ``keys``), a list or tuple a group of members
@@ -106,7 +107,8 @@ class Checkpoint:
     run : dict
         Run-loop state (see :mod:`parsph.run`).
     scene : dict
-        ``text``, ``source``, ``builtin``, ``overrides``, ``base_dir``.
+        ``text``, ``source``, ``builtin``, ``overrides``, ``base_dir``, ``inputs`` (the
+        SHA-256 of each file the scene reads, by the field naming it).
     attrs : dict
         The file's root attributes.
     """
