@@ -89,7 +89,9 @@ Numbers: integers are accepted where floats are expected, booleans are not.
 Expressions are strings in the safe language of :mod:`parsph.expr`, in ``x``
 (1D) or ``x, y`` (2D).  Relative file paths (DEM, depth rasters) are relative
 to the scene file's directory; when a base directory is known they are
-stored joined to it.
+stored joined to it as absolute paths (resolved once, whatever the working
+directory; a later ``base_dir`` given to the terrain or the seeding leaves them
+unchanged).
 
 Command-line overrides (``--set KEY=VALUE``) use dotted keys, e.g.
 ``scene.t_end=5``, ``water.spacing=0.02``, ``params.emerged=true`` or
@@ -287,9 +289,16 @@ def _number_or_expr(value: Any, dim: int, path: str) -> float | str:
 
 
 def _resolve(path: str, base_dir: Path | None) -> str:
+    """``path`` joined to ``base_dir`` once, as an absolute path.
+
+    Absolute paths, and any path when no base directory is known, are kept as
+    given.  The result is absolute so that a later join to a base directory
+    (:func:`parsph.terrain.make_terrain`, :func:`parsph.seeding.region_depth`)
+    leaves it unchanged and it does not depend on the working directory.
+    """
     if base_dir is None or Path(path).is_absolute():
         return path
-    return str(Path(base_dir) / path)
+    return str(Path(base_dir).absolute() / path)
 
 
 # ---------------------------------------------------------------------------
@@ -807,7 +816,8 @@ def scene_from_dict(
         ``--set`` pairs, applied before validation (see :func:`parse_overrides`).
     base_dir : str or Path, optional
         Directory relative file paths are relative to; they are stored joined
-        to it.  Default: kept as given (relative to the working directory).
+        to it, as absolute paths.  Default: kept as given (relative to the
+        working directory).
     source : str, optional
         Original TOML text, stored in ``Scene.source``.
     check_files : bool, optional

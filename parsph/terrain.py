@@ -375,7 +375,9 @@ def make_terrain(
     dim : int
         Scene dimension.
     base_dir : Path, optional
-        Directory a relative DEM path is relative to (the scene file's).
+        Directory a relative DEM path is relative to (the scene file's).  Scenes
+        loaded by :mod:`parsph.scene_io` from a file hold absolute paths already,
+        which this leaves unchanged.
 
     Returns
     -------

@@ -1,7 +1,9 @@
 """Tests for scene loading, validation, overrides and writing."""
 
 import copy
+import dataclasses
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -368,3 +370,38 @@ def test_dem_errors(tmp_path):
     _err(d, "water.regions[0].raster", "h0.asc: file not found", base_dir=tmp_path)
     s = scene_from_dict(_dem_scene("nothere.asc", extent=[[0, 1], [0, 1]]), check_files=False)
     assert s.terrain.dem == "nothere.asc"
+
+
+def _write_dem_tree(root):
+    """``root/dem/good.asc`` (5 x 4 cells, Z = 0) and ``root/sc/s.toml`` using it by
+    relative paths, for the terrain and for a depth raster."""
+    (root / "dem").mkdir()
+    (root / "sc").mkdir()
+    write_esri_ascii(root / "dem" / "good.asc", 0.0, 0.0, 1.0, np.zeros((4, 5)))
+    write_esri_ascii(root / "dem" / "h.asc", 0.0, 0.0, 1.0, np.full((4, 5), 0.2))
+    (root / "sc" / "s.toml").write_text(
+        '[scene]\nname = "d2"\ndim = 2\nt_end = 0.05\n[terrain]\ndem = "../dem/good.asc"\n'
+        '[water]\nspacing = 0.5\n[[water.regions]]\nkind = "raster"\nraster = "../dem/h.asc"\n'
+    )
+
+
+@pytest.mark.parametrize("cwd", [".", "sc", "dem"])
+def test_relative_files_are_joined_to_the_scene_folder_once(tmp_path, monkeypatch, cwd):
+    """A relative DEM or raster path is relative to the scene file's folder, whatever
+    the working directory: the run's terrain and seeding find the files."""
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    _write_dem_tree(tmp_path)
+    monkeypatch.chdir(tmp_path / cwd)
+    ref = {".": "sc/s.toml", "sc": "s.toml", "dem": "../sc/s.toml"}[cwd]
+    r = resolve(ref)
+    sim = Simulation(r.scene, base_dir=r.base_dir)
+    assert sim.layers["water"].n == 8 * 6
+    stored = {"good.asc": r.scene.terrain.dem, "h.asc": r.scene.water.regions[0].raster}
+    for name, path in stored.items():
+        assert Path(path).is_absolute()
+        assert Path(path).resolve() == (tmp_path / "dem" / name).resolve()
+    # stored absolute: the written scene reads back equal from anywhere
+    back = scene_from_dict(tomllib.loads(scene_to_toml(r.scene)), base_dir="elsewhere")
+    assert back == dataclasses.replace(r.scene, source="")
