@@ -15,7 +15,9 @@ Allowed
   ``where(cond, a, b)`` (``a`` where ``cond`` is non-zero) and
   ``clip(v, lo, hi)``.
 
-Anything else raises :class:`ExprError`, naming the offending token.
+Anything else raises :class:`ExprError`, naming the offending token, and so
+does an expression longer than ``MAX_LENGTH`` characters or nested deeper than
+``MAX_DEPTH`` levels (a number or a name is 1 level, a sum of n terms n).
 
 Examples
 --------
@@ -38,6 +40,9 @@ import numpy as np
 __all__ = ["Expr", "ExprError", "compile_expr"]
 
 MAX_LENGTH = 10_000
+# deepest expression tree accepted: building and evaluating it recurses once or twice
+# per level, well inside Python's default recursion limit (1000) wherever it is called
+MAX_DEPTH = 200
 CONSTANTS = {"pi": float(np.pi), "e": float(np.e)}
 
 
@@ -518,12 +523,42 @@ def compile_expr(text: str, variables: Sequence[str] = ("x", "y", "t")) -> Expr:
         raise ExprError("empty expression")
     if len(text) > MAX_LENGTH:
         raise ExprError(f"expression longer than {MAX_LENGTH} characters")
+    tree = _parse(text)
+    try:
+        return Expr(text, _Builder(text.strip(), variables).build(tree.body), tuple(variables))
+    except RecursionError:
+        raise _too_deep(text) from None
+
+
+def _too_deep(text: str, depth: int | None = None) -> ExprError:
+    got = f"depth {depth} > {MAX_DEPTH}" if depth is not None else f"more than {MAX_DEPTH}"
+    return ExprError(
+        f"expression too deeply nested ({got} levels of operators, calls or parentheses; "
+        f"e.g. a sum of more than {MAX_DEPTH} terms) in {text[:40]!r}..."
+    )
+
+
+def _parse(text: str) -> ast.Expression:
+    """``ast.parse`` of ``text``, with every failure (syntax, nesting) an ExprError."""
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         raise ExprError(f"invalid syntax in expression {text!r}: {exc.msg}") from None
-    try:
-        node = _Builder(text.strip(), variables).build(tree.body)
-    except RecursionError:
-        raise ExprError(f"expression {text[:40]!r}... is nested too deeply") from None
-    return Expr(text, node, tuple(variables))
+    except (RecursionError, MemoryError):  # the parser's own nesting limit
+        raise _too_deep(text) from None
+    depth = _depth(tree.body)
+    if depth > MAX_DEPTH:
+        raise _too_deep(text, depth)
+    return tree
+
+
+def _depth(root: ast.expr) -> int:
+    """Nesting depth of the expression nodes below ``root`` (a name or number: 1; a
+    sum of n terms: n), without recursion."""
+    deepest, stack = 0, [(root, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        children = (c for c in ast.iter_child_nodes(node) if isinstance(c, ast.expr))
+        stack.extend((child, d + 1) for child in children)
+    return deepest

@@ -10,7 +10,8 @@ File layout
 ::
 
     [scene]
-    name = "my-lake"        # required
+    name = "my-lake"        # required; the default output folder runs/<name>: no
+                            #   path separator, not "." or ".."
     dim = 1                 # required, 1 or 2
     t_end = 20.0            # required, > 0
 
@@ -313,12 +314,29 @@ def _fmt_extent(extent: tuple[tuple[float, float], ...]) -> str:
 def _parse_header(d: Mapping) -> tuple[str, int, float]:
     sc = _table(_required(d, "scene", ""), "scene")
     _check_keys(sc, _SCENE_KEYS, "scene")
-    name = _str(_required(sc, "name", "scene"), "scene.name")
+    name = _scene_name(_required(sc, "name", "scene"))
     dim = _int(_required(sc, "dim", "scene"), "scene.dim")
     if dim not in (1, 2):
         raise SceneError("scene.dim", f"must be 1 or 2, got {dim}")
     t_end = _positive(_required(sc, "t_end", "scene"), "scene.t_end")
     return name, dim, t_end
+
+
+def _scene_name(value: Any) -> str:
+    """Validate ``scene.name``, a plain folder name.
+
+    The name is the default output folder ``runs/<name>``: a path separator,
+    ``.``, ``..`` or a control character would write elsewhere (or fail).
+    """
+    path = "scene.name"
+    name = _str(value, path)
+    if "/" in name or "\\" in name:
+        raise SceneError(path, f"must not contain a path separator, got {name!r}")
+    if name.strip() in (".", ".."):
+        raise SceneError(path, f"must not be '.' or '..', got {name!r}")
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        raise SceneError(path, f"must not contain control characters, got {name!r}")
+    return name
 
 
 def _parse_extent(value: Any, dim: int) -> tuple[tuple[float, float], ...]:

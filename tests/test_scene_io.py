@@ -405,3 +405,41 @@ def test_relative_files_are_joined_to_the_scene_folder_once(tmp_path, monkeypatc
     # stored absolute: the written scene reads back equal from anywhere
     back = scene_from_dict(tomllib.loads(scene_to_toml(r.scene)), base_dir="elsewhere")
     assert back == dataclasses.replace(r.scene, source="")
+
+
+@pytest.mark.parametrize("name", ["../escaped", "/tmp/abs", "a/b", "a\\b", "..", ".", "a\nb", " "])
+def test_scene_name_must_be_a_plain_folder_name(name):
+    """The name is the default output folder runs/<name>: it must not escape it."""
+    e = _err(_mod(["scene", "name"], name), "scene.name")
+    assert any(w in str(e) for w in ("separator", "'.' or '..'", "control", "empty")), str(e)
+
+
+def test_scene_name_plain_names_are_accepted():
+    for name in ("my-lake", "lake_2.v1", "a..b", "Lituya bay"):
+        assert scene_from_dict(_mod(["scene", "name"], name)).name == name
+
+
+@pytest.mark.parametrize(
+    ("path", "text", "field"),
+    [
+        (["terrain", "expr"], "+".join(["x"] * 3000), "terrain.expr"),  # the parser's limit
+        (["terrain", "expr"], "+".join(["x"] * 201), "terrain.expr"),  # deeper than MAX_DEPTH
+        (["water", "regions", 1, "depth"], "-" * 5000 + "x", "water.regions[1].depth"),
+        (
+            ["water", "regions", 1, "velocity"],
+            ["**".join(["x"] * 300)],
+            "water.regions[1].velocity[0]",
+        ),
+    ],
+)
+def test_too_deeply_nested_expressions_are_scene_errors(path, text, field):
+    _err(_mod(path, text), field, "too deeply nested")
+
+
+def test_expressions_up_to_the_depth_limit_are_accepted():
+    from parsph.expr import MAX_DEPTH
+
+    s = scene_from_dict(_mod(["terrain", "expr"], "+".join(["0.001*x"] * (MAX_DEPTH // 2))))
+    assert s.terrain.expr.count("x") == MAX_DEPTH // 2
+    s = scene_from_dict(_mod(["water", "regions", 1, "depth"], "-" * (MAX_DEPTH - 1) + "x"))
+    assert s.water.regions[1].depth.count("-") == MAX_DEPTH - 1
