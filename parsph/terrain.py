@@ -150,6 +150,10 @@ def _parse_header(lines: list[str], name: str) -> tuple[dict[str, float], int]:
             raise TerrainError(f"{name}: malformed header: unknown key '{parts[0]}'")
         if len(parts) != 2:
             raise TerrainError(f"{name}: malformed header line {n + 1}: {line.strip()!r}")
+        if key in header:
+            raise TerrainError(
+                f"{name}: malformed header: duplicate key '{parts[0]}' (line {n + 1})"
+            )
         try:
             header[key] = float(parts[1])
         except ValueError:
@@ -183,6 +187,10 @@ def _check_header(h: dict[str, float], name: str) -> tuple[int, int, float, floa
 def read_esri_ascii(path: str | Path, *, allow_nodata: bool = True) -> EsriGrid:
     """Read an ESRI ASCII grid.
 
+    The header gives each key once; the data are ``nrows`` lines of ``ncols``
+    values each, north row first (blank lines are skipped).  Anything else
+    raises :class:`TerrainError`.
+
     Parameters
     ----------
     path : str or Path
@@ -211,6 +219,7 @@ def read_esri_ascii(path: str | Path, *, allow_nodata: bool = True) -> EsriGrid:
             f"{name}: wrong number of values: expected {nrows} x {ncols} = {ncols * nrows}, "
             f"found {len(tokens)}"
         )
+    _check_rows(lines, nhead, ncols, nrows, name)
     try:
         values = np.array(tokens, dtype=np.float64).reshape(nrows, ncols)[::-1].copy()
     except ValueError as exc:
@@ -224,6 +233,21 @@ def read_esri_ascii(path: str | Path, *, allow_nodata: bool = True) -> EsriGrid:
         _raise_bad_cells(grid, bad, name)
     values[bad] = np.nan
     return grid
+
+
+def _check_rows(lines: list[str], nhead: int, ncols: int, nrows: int, name: str) -> None:
+    """Raise unless the data are ``nrows`` lines of ``ncols`` values each (blank lines
+    aside): a grid whose rows are ragged is misread even when the total count fits."""
+    rows = [(k, line.split()) for k, line in enumerate(lines[nhead:], nhead + 1)]
+    rows = [(k, parts) for k, parts in rows if parts]
+    for r, (k, parts) in enumerate(rows):
+        if len(parts) != ncols:
+            raise TerrainError(
+                f"{name}: ragged rows: data row {r + 1} (line {k}) has {len(parts)} values, "
+                f"expected ncols = {ncols}"
+            )
+    if len(rows) != nrows:
+        raise TerrainError(f"{name}: expected nrows = {nrows} data rows, found {len(rows)}")
 
 
 def _raise_bad_cells(grid: EsriGrid, bad: np.ndarray, name: str) -> None:

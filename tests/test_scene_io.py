@@ -443,3 +443,16 @@ def test_expressions_up_to_the_depth_limit_are_accepted():
     assert s.terrain.expr.count("x") == MAX_DEPTH // 2
     s = scene_from_dict(_mod(["water", "regions", 1, "depth"], "-" * (MAX_DEPTH - 1) + "x"))
     assert s.water.regions[1].depth.count("-") == MAX_DEPTH - 1
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("ncols 5\nnrows 4\nxllcorner 0\nyllcorner 0\ncellsize 1\n0 0 0\n" + "0 " * 17, "ragged"),
+        ("ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\ncellsize 2\n0 0\n0 0\n", "dupl"),
+    ],
+)
+def test_dem_ragged_rows_and_duplicate_keys_name_the_field(tmp_path, text, match):
+    (tmp_path / "bad.asc").write_text(text)
+    e = _err(_dem_scene("bad.asc"), "terrain.dem", match, base_dir=tmp_path)
+    assert "bad.asc" in str(e)

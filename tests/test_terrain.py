@@ -137,6 +137,35 @@ def test_wrong_number_of_values(tmp_path):
         RasterTerrain.from_esri_ascii(p)
 
 
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ("1 2 3\n4 5 6 7 8 9 10\n" + "0 0 0 0 0\n" * 2, r"data row 1 \(line 6\) has 3"),
+        ("1 2 3 4 5 6 7 8 9 10\n11 12 13 14 15 16 17 18 19 20\n", "has 10 values"),
+        ("1 2 3 4 5\n\n6 7 8 9 10\n11 12 13 14 15 16 17 18 19 20\n", r"row 3 \(line 9\) has 10"),
+    ],
+)
+def test_ragged_rows_are_rejected_even_when_the_count_fits(tmp_path, data, match):
+    p = _write(tmp_path, "ncols 5\nnrows 4\nxllcorner 0\nyllcorner 0\ncellsize 1\n" + data)
+    with pytest.raises(TerrainError, match=match) as e:
+        read_esri_ascii(p)
+    assert "g.asc: ragged rows" in str(e.value) and "ncols = 5" in str(e.value)
+
+
+def test_blank_lines_between_rows_are_skipped(tmp_path):
+    p = _write(tmp_path, "ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n\n1 2\n\n3 4\n\n")
+    assert read_esri_ascii(p).values.tolist() == [[3.0, 4.0], [1.0, 2.0]]
+
+
+@pytest.mark.parametrize("dup", ["cellsize 2", "CELLSIZE 1", "ncols 2", "NODATA_value -1"])
+def test_duplicate_header_keys_are_rejected(tmp_path, dup):
+    head = "ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999\n"
+    p = _write(tmp_path, head + dup + "\n1 2\n3 4\n")
+    with pytest.raises(TerrainError, match="malformed header: duplicate key") as e:
+        read_esri_ascii(p)
+    assert f"'{dup.split()[0]}' (line 7)" in str(e.value)
+
+
 def test_non_numeric_value(tmp_path):
     p = _write(tmp_path, "ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2\n3 x\n")
     with pytest.raises(TerrainError, match="non-numeric"):
