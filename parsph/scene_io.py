@@ -35,7 +35,9 @@ File layout
     #   box:     lo = [...], hi = [...]          (dim numbers each, lo < hi)
     #   circle:  center = [...], radius = r      (an interval center +- r in 1D)
     #   polygon: vertices = [[x, y], ...]        (2D, >= 3 vertices)
-    #   raster:  raster = "depth.asc"            (2D, depth per cell, ESRI ASCII)
+    #   raster:  raster = "depth.asc"            (2D, depth per cell, ESRI ASCII;
+    #            checked as the DEM: >= 2 x 2 cells, no NODATA/NaN cell, covering
+    #            the terrain extent)
     # Regions must lie inside the terrain extent.
 
     [soil]                  # optional (no soil layer when absent); at least one
@@ -134,7 +136,7 @@ from .scene import (
     Wall,
     WaterLayer,
 )
-from .terrain import TerrainError, make_terrain, read_esri_ascii
+from .terrain import RasterTerrain, TerrainError, make_terrain
 
 __all__ = [
     "apply_overrides",
@@ -498,7 +500,7 @@ def _parse_shape(
         raise SceneError(f"{path}.kind", f"a region of kind '{kind}' needs scene.dim = 2")
     if kind == "polygon":
         return {"vertices": _parse_polygon(rt, extent, path)}
-    return {"raster": _parse_raster(rt, path, base_dir, check_files)}
+    return {"raster": _parse_raster(rt, path, extent, base_dir, check_files)}
 
 
 def _parse_polygon(rt: Mapping, extent, path: str) -> tuple[tuple[float, float], ...]:
@@ -512,13 +514,27 @@ def _parse_polygon(rt: Mapping, extent, path: str) -> tuple[tuple[float, float],
     return verts  # type: ignore[return-value]
 
 
-def _parse_raster(rt: Mapping, path: str, base_dir: Path | None, check_files: bool) -> str:
-    raster = _resolve(_str(rt["raster"], f"{path}.raster"), base_dir)
-    if check_files:
-        try:
-            read_esri_ascii(raster)
-        except TerrainError as exc:
-            raise SceneError(f"{path}.raster", str(exc)) from None
+def _parse_raster(rt: Mapping, path: str, extent, base_dir: Path | None, check_files: bool) -> str:
+    """The depth raster's path; with ``check_files``, the raster is loaded and checked.
+
+    It is checked as the DEM is: at least 2 x 2 cells, no NODATA or NaN cell
+    (a dry cell is a depth of 0), and its cell-centre extent must cover the
+    terrain extent (the depth is interpolated at every lattice point).
+    """
+    field = f"{path}.raster"
+    raster = _resolve(_str(rt["raster"], field), base_dir)
+    if not check_files:
+        return raster
+    try:
+        grid = RasterTerrain.from_esri_ascii(raster)
+    except TerrainError as exc:
+        raise SceneError(field, str(exc)) from None
+    if not _inside(extent, grid.extent):
+        raise SceneError(
+            field,
+            f"{raster}: the raster's extent {_fmt_extent(grid.extent)} does not cover the "
+            f"terrain extent {_fmt_extent(extent)}",
+        )
     return raster
 
 

@@ -336,7 +336,7 @@ def _dem_scene(dem="valley.asc", **terrain):
 def test_dem_scene(tmp_path):
     Z = np.add.outer(np.arange(4.0), np.arange(5.0))
     write_esri_ascii(tmp_path / "valley.asc", 0.0, 0.0, 1.0, Z)
-    H = np.where(Z > 3, np.nan, 0.5)  # NODATA allowed in depth rasters
+    H = np.where(Z > 3, 0.0, 0.5)  # dry cells are 0 (NODATA cells are an error)
     write_esri_ascii(tmp_path / "h0.asc", 0.0, 0.0, 1.0, H)
     # relative paths are relative to the scene file's directory
     (tmp_path / "lake.toml").write_text(
@@ -456,3 +456,41 @@ def test_dem_ragged_rows_and_duplicate_keys_name_the_field(tmp_path, text, match
     (tmp_path / "bad.asc").write_text(text)
     e = _err(_dem_scene("bad.asc"), "terrain.dem", match, base_dir=tmp_path)
     assert "bad.asc" in str(e)
+
+
+def _raster_scene(tmp_path, H, x0=0.0, y0=0.0):
+    write_esri_ascii(tmp_path / "valley.asc", 0.0, 0.0, 1.0, np.zeros((4, 5)))
+    write_esri_ascii(tmp_path / "h0.asc", x0, y0, 1.0, H)
+    return _dem_scene()
+
+
+@pytest.mark.parametrize(
+    ("H", "match"),
+    [
+        (np.where(np.arange(20.0).reshape(4, 5) == 7, np.nan, 0.5), "1 NODATA/NaN cell"),
+        (np.full((4, 5), np.nan), "20 NODATA/NaN cell"),
+        (np.full((1, 1), 0.5), "at least 2 x 2 cells"),
+        (np.full((2, 5), 0.5), "does not cover the terrain extent"),
+    ],
+)
+def test_bad_depth_rasters_name_the_region_field(tmp_path, H, match):
+    """Checked as the DEM: before the run, not by a traceback in the seeding."""
+    e = _err(_raster_scene(tmp_path, H), "water.regions[0].raster", match, base_dir=tmp_path)
+    assert "h0.asc" in str(e)
+
+
+def test_depth_raster_nodata_value_cells_are_an_error(tmp_path):
+    d = _raster_scene(tmp_path, np.full((4, 5), 0.5))
+    text = (tmp_path / "h0.asc").read_text().splitlines()
+    text[-1] = "-9999 " + text[-1].split(maxsplit=1)[1]  # NODATA_value -9999
+    (tmp_path / "h0.asc").write_text("\n".join(text) + "\n")
+    _err(d, "water.regions[0].raster", "1 NODATA/NaN cell", base_dir=tmp_path)
+
+
+def test_good_depth_raster_seeds(tmp_path):
+    from parsph.simulation import Simulation
+
+    H = np.where(np.arange(6)[:, None] < 3, 0.0, np.full((6, 7), 0.5))  # dry south half
+    s = scene_from_dict(_raster_scene(tmp_path, H, x0=-1.0, y0=-1.0), base_dir=tmp_path)
+    water = Simulation(s).layers["water"]  # a larger raster than the terrain extent
+    assert water.n > 0 and np.all(water.h[water.x[:, 1] > 2.1] == 0.5)
