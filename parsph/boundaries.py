@@ -100,6 +100,8 @@ class Walls:
                 for a, b in zip(pts[:-1], pts[1:]):
                     d = b - a
                     length = float(np.hypot(*d))
+                    if length == 0.0:  # scene_io rejects these ("repeats the previous point")
+                        raise ValueError(f"wall segment of zero length at {tuple(a)}")
                     t = d / length
                     self.segments.append(Segment(a, t, np.array([-t[1], t[0]]), length))
 

@@ -59,7 +59,9 @@ File layout
     depth = "(0.7 - (1 - x/5)) / 0.9615"
 
     [[walls]]               # optional, repeated
-    points = [[0.0]]        # 1D: one point; 2D: polyline [[x, y], ...], >= 2 points
+    points = [[0.0]]        # 1D: one point; 2D: polyline [[x, y], ...], >= 2 points,
+                            #   no point repeating the previous one; a wall must
+                            #   touch or cross the terrain extent
 
     [[open]]                # optional, repeated: open (absorbing) boundary lines
     points = [[40.0]]       # 1D: one point; 2D: polyline, >= 2 points; fluid side as walls
@@ -635,7 +637,7 @@ def _parse_soil(
     return SoilLayer(**kw)
 
 
-def _parse_walls(d: Mapping, dim: int) -> tuple[Wall, ...]:
+def _parse_walls(d: Mapping, dim: int, extent) -> tuple[Wall, ...]:
     walls = []
     for k, w in enumerate(_array(d.get("walls", []), "walls")):
         path = f"walls[{k}]"
@@ -649,8 +651,42 @@ def _parse_walls(d: Mapping, dim: int) -> tuple[Wall, ...]:
                 f"{path}.points", f"a 2D wall needs at least 2 points, got {len(items)}"
             )
         pts = tuple(_vector(p, dim, f"{path}.points[{i}]") for i, p in enumerate(items))
+        _check_wall(pts, dim, extent, path)
         walls.append(Wall(points=pts))
     return tuple(walls)
+
+
+def _check_wall(pts: tuple, dim: int, extent, path: str) -> None:
+    """Raise on a 2D wall with a zero-length segment, or a wall that lies entirely
+    outside the terrain extent (one touching or crossing it is kept)."""
+    if dim == 2:
+        for i in range(len(pts) - 1):
+            if pts[i] == pts[i + 1]:
+                raise SceneError(f"{path}.points[{i + 1}]", "repeats the previous point")
+    segments = list(zip(pts[:-1], pts[1:])) if dim == 2 else [(pts[0], pts[0])]
+    if not any(_segment_meets_box(a, b, extent) for a, b in segments):
+        where = f"at ({pts[0][0]:g}) is" if dim == 1 else "lies entirely"
+        raise SceneError(
+            f"{path}.points", f"the wall {where} outside the terrain extent {_fmt_extent(extent)}"
+        )
+
+
+def _segment_meets_box(a, b, extent, tol: float = 1e-9) -> bool:
+    """Whether the segment from ``a`` to ``b`` (a point if equal) meets the box
+    ``extent`` (Liang-Barsky clipping; the box widened by ``tol`` relative)."""
+    t0, t1 = 0.0, 1.0
+    for k, (lo, hi) in enumerate(extent):
+        pad = tol * max(1.0, abs(lo), abs(hi))
+        lo, hi, d = lo - pad, hi + pad, b[k] - a[k]
+        if d == 0.0:
+            if not lo <= a[k] <= hi:
+                return False
+            continue
+        ta, tb = (lo - a[k]) / d, (hi - a[k]) / d
+        t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+        if t0 > t1:
+            return False
+    return True
 
 
 def _parse_line_points(table: Mapping, dim: int, extent, path: str) -> tuple:
@@ -889,7 +925,7 @@ def scene_from_dict(
         terrain=terrain,
         water=water,
         soil=soil,
-        walls=_parse_walls(d, dim),
+        walls=_parse_walls(d, dim, terrain.extent),
         open=_parse_open(d, dim, terrain.extent),
         inflow=_parse_inflow(d, dim, terrain.extent, "water" in d),
         gauges=_parse_gauges(d, dim, terrain.extent),

@@ -494,3 +494,42 @@ def test_good_depth_raster_seeds(tmp_path):
     s = scene_from_dict(_raster_scene(tmp_path, H, x0=-1.0, y0=-1.0), base_dir=tmp_path)
     water = Simulation(s).layers["water"]  # a larger raster than the terrain extent
     assert water.n > 0 and np.all(water.h[water.x[:, 1] > 2.1] == 0.5)
+
+
+@pytest.mark.parametrize(
+    ("points", "field", "match"),
+    [
+        ([[1.0, 1.0], [1.0, 1.0]], "walls[1].points[1]", "repeats the previous point"),
+        ([[1.0, 1.0], [2.0, 1.0], [2.0, 1.0], [3, 2]], "walls[1].points[2]", "repeats the"),
+        ([[10.0, 10.0], [20.0, 10.0]], "walls[1].points", "entirely outside the terrain"),
+        ([[-1.0, 5.0], [11.0, 5.0], [11.0, -1.0]], "walls[1].points", "entirely outside"),
+    ],
+)
+def test_2d_wall_errors(points, field, match):
+    d = copy.deepcopy(D2)
+    d["walls"].append({"points": points})
+    _err(d, field, match)
+
+
+def test_1d_wall_outside_the_extent():
+    _err(_mod(["walls", 0, "points"], [[50.0]]), "walls[0].points", "at (50) is outside the")
+
+
+@pytest.mark.parametrize(
+    "points",
+    [
+        [[-1.0, 0.0], [11.0, 0.0]],  # along the extent's edge, beyond its corners
+        [[-1.0, 2.0], [11.0, 2.0]],  # across the extent, no point inside
+        [[10.0, 4.0], [12.0, 6.0]],  # touching a corner
+        [[1.0, 1.0], [2.0, 1.0], [1.0, 1.0]],  # back to a point, not the previous one
+    ],
+)
+def test_2d_walls_meeting_the_extent_are_kept(points):
+    d = copy.deepcopy(D2)
+    d["walls"].append({"points": points})
+    assert scene_from_dict(d).walls[1].points == tuple(tuple(p) for p in points)
+
+
+def test_1d_walls_on_the_extent_ends_are_kept():
+    d = _mod(["walls"], [{"points": [[0.0]]}, {"points": [[25.0]]}])
+    assert len(scene_from_dict(d).walls) == 2
