@@ -47,11 +47,20 @@ class Layer:
         return {k: a[order] for k, a in self.arrays().items()}
 
 
+def lattice_cells(lo: float, hi: float, spacing: float) -> float:
+    """Cells of ``spacing`` that fit in [lo, hi], as a float (``inf`` when it overflows).
+
+    :func:`lattice` places ``max(lattice_cells(...), 1)`` points along the axis.
+    """
+    with np.errstate(over="ignore"):
+        return float(np.floor((hi - lo) / spacing + 1e-9))
+
+
 def lattice(extent, spacing: float) -> np.ndarray:
     """Cell-centred lattice points of ``spacing`` covering ``extent``: (n, dim)."""
     axes = []
     for lo, hi in extent:
-        n = max(int(np.floor((hi - lo) / spacing + 1e-9)), 1)
+        n = max(int(lattice_cells(lo, hi, spacing)), 1)
         axes.append(lo + (np.arange(n) + 0.5) * spacing)
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.stack([m.ravel() for m in mesh], axis=1)

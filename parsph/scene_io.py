@@ -21,7 +21,8 @@ File layout
     expr = "max(0, 0.2 - 0.05*(x-10)**2)"   # or: dem = "valley.asc" (2D only)
 
     [water]                 # optional (no water layer when absent)
-    spacing = 0.05          # required, > 0
+    spacing = 0.05          # required, > 0, at most the extent's shortest side, and
+                            #   at most seeding.MAX_LATTICE_POINTS (1e8) lattice points
     manning = 0.0           # optional, >= 0
     density = 1000.0        # optional, > 0
 
@@ -38,7 +39,10 @@ File layout
     #   raster:  raster = "depth.asc"            (2D, depth per cell, ESRI ASCII;
     #            checked as the DEM: >= 2 x 2 cells, no NODATA/NaN cell, covering
     #            the terrain extent)
-    # Regions must lie inside the terrain extent.
+    # Regions must lie inside the terrain extent.  A point of the layer's lattice
+    # belongs to the first region containing it; the regions must give the layer at
+    # least one particle (depth > 0 there; a level over the terrain) unless an
+    # [[inflow]] feeds it.
 
     [soil]                  # optional (no soil layer when absent); at least one
     spacing = 0.01          #   of [water] and [soil] is required
@@ -121,6 +125,7 @@ from typing import Any
 import numpy as np
 
 from .expr import ExprError, compile_expr
+from .particles import lattice_cells
 from .scene import (
     RHEOLOGIES,
     RHEOLOGY_PARAMS,
@@ -138,6 +143,7 @@ from .scene import (
     Wall,
     WaterLayer,
 )
+from .seeding import MAX_LATTICE_POINTS, check_region, lattice_size
 from .terrain import RasterTerrain, TerrainError, make_terrain
 
 __all__ = [
@@ -357,7 +363,10 @@ def _parse_extent(value: Any, dim: int) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: bool) -> Terrain:
+def _parse_terrain(
+    d: Mapping, dim: int, base_dir: Path | None, check_files: bool
+) -> tuple[Terrain, Any]:
+    """The ``[terrain]`` table, and its terrain object (None for an unchecked DEM)."""
     tt = _table(_required(d, "terrain", ""), "terrain")
     _check_keys(tt, _TERRAIN_KEYS, "terrain")
     has_expr, has_dem = "expr" in tt, "dem" in tt
@@ -369,7 +378,7 @@ def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: boo
         extent = _parse_extent(_required(tt, "extent", "terrain"), dim)
         terrain = Terrain(extent=extent, expr=expr)
         _check_expr_finite(terrain, dim)
-        return terrain
+        return terrain, make_terrain(terrain, dim)
     if dim != 2:
         raise SceneError("terrain.dem", "a DEM terrain needs scene.dim = 2")
     dem = _resolve(_str(tt["dem"], "terrain.dem"), base_dir)
@@ -377,11 +386,12 @@ def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: boo
     if not check_files:
         if extent is None:
             raise SceneError("terrain.extent", "required when DEM files are not checked")
-        return Terrain(extent=extent, dem=dem)
+        return Terrain(extent=extent, dem=dem), None
     try:
-        dem_extent = make_terrain(Terrain(extent=((0, 1), (0, 1)), dem=dem), dim).extent
+        bed = make_terrain(Terrain(extent=((0, 1), (0, 1)), dem=dem), dim)
     except TerrainError as exc:
         raise SceneError("terrain.dem", str(exc)) from None
+    dem_extent = bed.extent
     if extent is None:
         extent = dem_extent
     elif not _inside(extent, dem_extent):
@@ -389,7 +399,7 @@ def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: boo
             "terrain.extent",
             f"{_fmt_extent(extent)} extends beyond the DEM extent {_fmt_extent(dem_extent)}",
         )
-    return Terrain(extent=tuple(extent), dem=dem)
+    return Terrain(extent=tuple(extent), dem=dem), bed
 
 
 def _check_expr_finite(terrain: Terrain, dim: int) -> None:
@@ -547,7 +557,7 @@ def _parse_water(
         return None
     wt = _table(d["water"], "water")
     _check_keys(wt, _WATER_KEYS, "water")
-    spacing = _positive(_required(wt, "spacing", "water"), "water.spacing")
+    spacing = _spacing(_required(wt, "spacing", "water"), extent, "water.spacing")
     kw: dict[str, float] = {}
     if "manning" in wt:
         kw["manning"] = _nonneg(wt["manning"], "water.manning")
@@ -555,6 +565,28 @@ def _parse_water(
         kw["density"] = _positive(wt["density"], "water.density")
     parsed = _parse_regions(wt, "water", dim, extent, base_dir, check_files)
     return WaterLayer(spacing=spacing, regions=parsed, **kw)
+
+
+def _spacing(value: Any, extent, path: str) -> float:
+    """A layer's particle spacing: > 0, at most the extent's shortest side (one lattice
+    cell fits), and at most ``seeding.MAX_LATTICE_POINTS`` lattice points."""
+    spacing = _positive(value, path)
+    for k, (lo, hi) in enumerate(extent):
+        if lattice_cells(lo, hi, spacing) < 1:
+            raise SceneError(
+                path,
+                f"{spacing:g} m is larger than the terrain extent's side {k} ({hi - lo:g} m): "
+                "no lattice cell fits, the layer would have no particle",
+            )
+    n = lattice_size(extent, spacing)
+    if n > MAX_LATTICE_POINTS:
+        raise SceneError(
+            path,
+            f"{spacing:g} m gives {n:.3g} lattice points over the terrain extent "
+            f"{_fmt_extent(extent)}; at most {MAX_LATTICE_POINTS:.0e} per layer are allowed "
+            "(every rank seeds the whole lattice, some 100 bytes a point)",
+        )
+    return spacing
 
 
 def _parse_regions(
@@ -567,6 +599,47 @@ def _parse_regions(
         _parse_region(r, k, dim, extent, base_dir, check_files, layer)
         for k, r in enumerate(regions)
     )
+
+
+def _check_layer_seeds(layer, name: str, bed, extent, fed: bool, check_files: bool) -> None:
+    """Raise when ``layer``'s regions give it no particle at all and no inflow feeds it.
+
+    As the seeding does, a lattice point belongs to the first region containing
+    it and gets a particle where that region's depth there is > 0 (a level above
+    the terrain; a depth expression or raster > 0, not NaN).  A layer with no
+    particle is an error unless an ``[[inflow]]`` fills it (an empty channel,
+    e.g. the built-in ``inflow-channel``); a region that gives none in a layer
+    that has particles from others is accepted.  A level is measured over the
+    terrain (not over a soil layer below) and walls are not considered.
+    Unchecked raster files (``check_files = False``) leave the layer unchecked.
+    """
+    if layer is None or fed:
+        return
+    if not check_files and any(r.raster is not None for r in layer.regions):
+        return
+    found = []
+    for k, region in enumerate(layer.regions):
+        res = check_region(region, bed, extent, layer.spacing, layer.regions[:k])
+        if res.seeds:
+            return
+        found.append(_no_seed_reason(region, res, layer.spacing))
+    field = f"{name}.regions[0]" if len(found) == 1 else f"{name}.regions"
+    why = found[0] if len(found) == 1 else "; ".join(f"[{k}] {w}" for k, w in enumerate(found))
+    raise SceneError(
+        field,
+        f"the {name} layer would have no particle: {why} (a layer needs at least one "
+        "lattice point with depth > 0 in its first region containing it, unless an "
+        "[[inflow]] feeds it)",
+    )
+
+
+def _no_seed_reason(region: Region, res, spacing: float) -> str:
+    if not res.inside:
+        return f"the region holds no lattice point (spacing {spacing:g} m)"
+    if res.wet:
+        return "its wet lattice points all belong to earlier regions"
+    level = " (the level is at or below the terrain)" if region.level is not None else ""
+    return f"the depth is <= 0 (or NaN) at every lattice point of the region{level}"
 
 
 def _parse_rheology(st: Mapping) -> Rheology:
@@ -624,7 +697,7 @@ def _parse_soil(
     st = _table(d["soil"], "soil")
     _check_keys(st, _SOIL_KEYS, "soil")
     kw: dict[str, Any] = {
-        "spacing": _positive(_required(st, "spacing", "soil"), "soil.spacing"),
+        "spacing": _spacing(_required(st, "spacing", "soil"), extent, "soil.spacing"),
         "rheology": _parse_rheology(st),
         "regions": _parse_regions(st, "soil", dim, extent, base_dir, check_files),
     }
@@ -908,7 +981,7 @@ def scene_from_dict(
     base = Path(base_dir) if base_dir is not None else None
     _check_keys(d, _TOP_KEYS, "")
     name, dim, t_end = _parse_header(d)
-    terrain = _parse_terrain(d, dim, base, check_files)
+    terrain, bed = _parse_terrain(d, dim, base, check_files)
     water = _parse_water(d, dim, terrain.extent, base, check_files)
     soil = _parse_soil(d, dim, terrain.extent, base, check_files)
     if water is None and soil is None:
@@ -918,6 +991,12 @@ def scene_from_dict(
             "soil.density",
             f"must exceed water.density = {water.density:g} kg/m^3, got {soil.density:g}",
         )
+    walls = _parse_walls(d, dim, terrain.extent)
+    open_lines = _parse_open(d, dim, terrain.extent)
+    inflow = _parse_inflow(d, dim, terrain.extent, "water" in d)
+    if bed is not None:
+        _check_layer_seeds(water, "water", bed, terrain.extent, bool(inflow), check_files)
+        _check_layer_seeds(soil, "soil", bed, terrain.extent, False, check_files)
     return Scene(
         name=name,
         dim=dim,
@@ -925,9 +1004,9 @@ def scene_from_dict(
         terrain=terrain,
         water=water,
         soil=soil,
-        walls=_parse_walls(d, dim, terrain.extent),
-        open=_parse_open(d, dim, terrain.extent),
-        inflow=_parse_inflow(d, dim, terrain.extent, "water" in d),
+        walls=walls,
+        open=open_lines,
+        inflow=inflow,
         gauges=_parse_gauges(d, dim, terrain.extent),
         numerics=_parse_numerics(d).for_dim(dim),
         output=_parse_output(d),

@@ -11,11 +11,25 @@ initial volume is the midpoint-rule integral of the depth.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import NamedTuple
+
 import numpy as np
 
 from parsph.expr import compile_expr
-from parsph.particles import Layer, lattice, points_in_polygon
+from parsph.particles import Layer, lattice, lattice_cells, points_in_polygon
 from parsph.scene import Region
+from parsph.terrain import RasterTerrain
+
+# Most lattice points a layer may have.  Every rank seeds the whole lattice before
+# keeping its share, at about 100 bytes a point in 2D (positions, elevations, depths,
+# velocities, masks): 1e8 points need some 10 GB per rank for the seeding alone.
+MAX_LATTICE_POINTS = 10**8
+CHUNK = 1 << 18  # lattice points per chunk when a region is checked (check_region)
+
+DepthFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def region_mask(region: Region, p: np.ndarray) -> np.ndarray:
@@ -41,19 +55,104 @@ def _value(spec, p: np.ndarray) -> np.ndarray:
 
 
 def region_depth(region: Region, p: np.ndarray, z: np.ndarray, base_dir=None) -> np.ndarray:
-    """Initial depth of ``region`` at points ``p`` over terrain elevations ``z``."""
+    """Initial depth of ``region`` at points ``p`` over terrain elevations ``z``.
+
+    A relative raster path is joined to ``base_dir``; an absolute one (as
+    :mod:`parsph.scene_io` stores them) is used as it is.
+    """
+    return depth_function(region, base_dir)(p, z)
+
+
+def depth_function(region: Region, base_dir=None) -> DepthFunction:
+    """``f(p, z)``: the initial depth of ``region`` at points ``p`` over elevations ``z``
+    (a depth raster is read once, here)."""
     if region.level is not None:
-        return np.maximum(region.level - z, 0.0)
+        level = region.level
+        return lambda p, z: np.maximum(level - z, 0.0)
     if region.raster is not None:
-        from pathlib import Path
-
-        from parsph.terrain import RasterTerrain
-
         path = Path(region.raster)
         if base_dir is not None and not path.is_absolute():
             path = Path(base_dir) / path
-        return np.maximum(RasterTerrain.from_esri_ascii(path).elevation(p), 0.0)
-    return np.maximum(_value(region.depth, p), 0.0)
+        raster = RasterTerrain.from_esri_ascii(path)
+        return lambda p, z: np.maximum(raster.elevation(p), 0.0)
+    depth = region.depth
+    return lambda p, z: np.maximum(_value(depth, p), 0.0)
+
+
+def lattice_size(extent, spacing: float) -> float:
+    """Number of points of the seeding lattice (:func:`parsph.particles.lattice`) of
+    ``spacing`` over ``extent``, computed without building it (a float: may be huge)."""
+    return math.prod(max(lattice_cells(lo, hi, spacing), 1.0) for lo, hi in extent)
+
+
+class RegionCheck(NamedTuple):
+    """What :func:`check_region` found for a region."""
+
+    inside: bool  # some lattice point lies in the region
+    wet: bool  # some has a depth > 0 (the region on its own)
+    seeds: bool  # some wet one is not taken by an earlier region: it gets a particle
+
+
+def check_region(
+    region: Region,
+    terrain,
+    extent,
+    spacing: float,
+    earlier: Sequence[Region] = (),
+    base_dir=None,
+    chunk: int = CHUNK,
+) -> RegionCheck:
+    """Whether ``region`` seeds a particle after the regions ``earlier`` took theirs.
+
+    The lattice points in the region's bounding box are visited in chunks of
+    ``chunk``; the visit stops at the first point that seeds.  As in
+    :func:`seed_layer`, a point belongs to the first region containing it and
+    gets a particle where that region's depth is > 0; walls, and a soil layer
+    under the water (a level is measured over ``terrain``), are not considered.
+    """
+    depth = depth_function(region, base_dir)
+    inside = wet = False
+    for p in _lattice_chunks(extent, spacing, _bounding_box(region, extent), chunk):
+        p = p[region_mask(region, p)]
+        inside = inside or len(p) > 0
+        p = p[depth(p, terrain.elevation(p)) > 0.0] if len(p) else p
+        wet = wet or len(p) > 0
+        taken = np.zeros(len(p), bool)
+        for other in earlier:
+            taken |= region_mask(other, p)
+        if not taken.all():
+            return RegionCheck(True, True, True)
+    return RegionCheck(inside, wet, False)
+
+
+def _bounding_box(region: Region, extent) -> list[tuple[float, float]]:
+    if region.kind == "box":
+        return list(zip(region.lo, region.hi, strict=True))
+    if region.kind == "circle":
+        return [(c - region.radius, c + region.radius) for c in region.center]
+    if region.kind == "polygon":
+        v = np.asarray(region.vertices, float)
+        return list(zip(v.min(axis=0), v.max(axis=0), strict=True))
+    return [tuple(e) for e in extent]
+
+
+def _lattice_chunks(extent, spacing: float, box, chunk: int) -> Iterator[np.ndarray]:
+    """The points of :func:`parsph.particles.lattice` (the same values) whose indices
+    fall in ``box`` (one index of slack each side), ``chunk`` points at a time."""
+    first, shape = [], []
+    for (lo, hi), (a, b) in zip(extent, box, strict=True):
+        n = int(max(lattice_cells(lo, hi, spacing), 1.0))
+        i0 = min(max(math.floor((a - lo) / spacing - 0.5) - 1, 0), n)
+        i1 = max(min(math.ceil((b - lo) / spacing - 0.5) + 2, n), i0)
+        first.append(i0)
+        shape.append(i1 - i0)
+    total = math.prod(shape)
+    for start in range(0, total, chunk):
+        idx = np.unravel_index(np.arange(start, min(start + chunk, total)), shape)
+        yield np.stack(
+            [lo + ((i + i0) + 0.5) * spacing for (lo, _), i, i0 in zip(extent, idx, first)],
+            axis=1,
+        )
 
 
 WALL_GAP = 0.25  # no particle closer to a wall than this many spacings
@@ -79,7 +178,7 @@ def seed_layer(
     for region in spec.regions:
         m = free & region_mask(region, p)
         free &= ~m
-        depth[m] = region_depth(region, p[m], z[m], base_dir)
+        depth[m] = depth_function(region, base_dir)(p[m], z[m])
         if region.velocity is not None:
             for d, comp in enumerate(region.velocity):
                 vel[m, d] = _value(comp, p[m])

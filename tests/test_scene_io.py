@@ -533,3 +533,99 @@ def test_2d_walls_meeting_the_extent_are_kept(points):
 def test_1d_walls_on_the_extent_ends_are_kept():
     d = _mod(["walls"], [{"points": [[0.0]]}, {"points": [[25.0]]}])
     assert len(scene_from_dict(d).walls) == 2
+
+
+def _one_region(region, base=None):
+    return _mod(["water", "regions"], [region], base)
+
+
+@pytest.mark.parametrize(
+    ("region", "match"),
+    [
+        ({"kind": "all", "level": -1.0}, "the level is at or below the terrain"),
+        ({"kind": "all", "depth": "-0.3"}, "depth is <= 0 (or NaN) at every lattice point"),
+        ({"kind": "all", "depth": "log(-1)"}, "depth is <= 0 (or NaN)"),
+        ({"kind": "all", "depth": 0.0}, "depth is <= 0"),
+        ({"kind": "box", "lo": [5.01], "hi": [5.02], "depth": 0.1}, "holds no lattice point"),
+        ({"kind": "circle", "center": [5.0], "radius": 0.01, "depth": 0.1}, "no lattice point"),
+    ],
+)
+def test_a_layer_without_particles_names_its_region(region, match):
+    e = _err(_one_region(region), "water.regions[0]", match)
+    assert "would have no particle" in str(e) and "[[inflow]]" in str(e)
+
+
+def test_a_soil_layer_without_particles_names_its_region():
+    d = _lake()
+    d["soil"] = {"spacing": 0.1, "regions": [{"kind": "box", "lo": [1], "hi": [2], "depth": 0}]}
+    _err(d, "soil.regions[0]", "soil layer would have no particle")
+
+
+def test_a_layer_whose_wet_regions_are_all_covered_names_the_regions():
+    """First match wins: a dry 'all' region first takes every lattice point."""
+    regions = [{"kind": "all", "depth": 0.0}, {"kind": "box", "lo": [1], "hi": [2], "depth": 1}]
+    e = _err(_mod(["water", "regions"], regions), "water.regions", "[1] its wet lattice points")
+    assert "[0] the depth is <= 0" in str(e)
+
+
+def test_a_dry_region_beside_wet_ones_and_an_inflow_fed_layer_are_accepted():
+    d = _lake()
+    d["water"]["regions"].append({"kind": "box", "lo": [5.01], "hi": [5.02], "depth": 0.1})
+    d["water"]["regions"].append({"kind": "all", "level": -1.0})
+    assert len(scene_from_dict(d).water.regions) == 4
+    d = _one_region({"kind": "all", "depth": 0.0})
+    d["inflow"] = [{"points": [[0.0]], "discharge": 0.1, "depth": 0.05}]
+    assert scene_from_dict(d).inflow[0].discharge == 0.1
+
+
+def test_a_2d_layer_without_particles(tmp_path):
+    d = copy.deepcopy(D2)
+    d["water"]["regions"] = [{"kind": "polygon", "vertices": [[1, 1], [1.04, 1], [1, 1.04]],
+                              "depth": 1}]  # fmt: skip
+    _err(d, "water.regions[0]", "holds no lattice point (spacing 0.1 m)")
+    d["water"]["regions"] = [{"kind": "circle", "center": [5, 2], "radius": 1, "level": -1}]
+    _err(d, "water.regions[0]", "level is at or below")
+
+
+def test_a_dry_scene_is_refused_by_the_cli_before_anything_is_written(tmp_path, capsys):
+    from parsph.cli import main
+
+    scene = tmp_path / "dry.toml"
+    dry = scene_from_dict(_one_region({"kind": "all", "level": 0.5}))
+    scene.write_text(scene_to_toml(dry).replace("level = 0.5", "level = -1.0"))
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "parsph: error: scene field 'water.regions[0]'" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "match"),
+    [
+        (["water", "spacing"], 30.0, "water.spacing", "larger than the terrain extent's side 0"),
+        (["water", "spacing"], 1e6, "water.spacing", "no lattice cell fits"),
+        (["water", "spacing"], 1e-12, "water.spacing", "2.5e+13 lattice points"),
+        (["water", "spacing"], 1e-320, "water.spacing", "inf lattice points"),
+        (["terrain", "extent"], [[0.0, 1e12]], "water.spacing", "at most 1e+08 per layer"),
+    ],
+)
+def test_spacing_must_give_a_lattice_that_fits(path, value, field, match):
+    _err(_mod(path, value), field, match)
+
+
+def test_spacing_limits_in_2d_and_for_soil():
+    _err(_mod(["water", "spacing"], 5.0, D2), "water.spacing", "side 1 (4 m)")
+    assert scene_from_dict(_mod(["water", "spacing"], 4.0, D2)).water.spacing == 4.0
+    d = copy.deepcopy(D2)
+    d["soil"] = {"spacing": 1e-5, "density": 2000.0, "regions": [{"kind": "all", "depth": 1}]}
+    _err(d, "soil.spacing", "4e+11 lattice points")
+
+
+def test_lattice_size_matches_the_lattice():
+    from parsph.particles import lattice
+    from parsph.seeding import MAX_LATTICE_POINTS, lattice_size
+
+    for extent, spacing in ((((0, 25),), 0.05), (((0, 10), (0, 4)), 0.37), (((0, 1),), 1.0)):
+        assert lattice_size(extent, spacing) == len(lattice(extent, spacing))
+    assert lattice_size(((0, 1e12),), 0.1) > MAX_LATTICE_POINTS
