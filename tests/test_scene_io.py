@@ -578,10 +578,10 @@ def test_a_dry_region_beside_wet_ones_and_an_inflow_fed_layer_are_accepted():
     assert scene_from_dict(d).inflow[0].discharge == 0.1
 
 
-def test_a_2d_layer_without_particles(tmp_path):
+def test_a_2d_layer_without_particles():
     d = copy.deepcopy(D2)
-    d["water"]["regions"] = [{"kind": "polygon", "vertices": [[1, 1], [1.04, 1], [1, 1.04]],
-                              "depth": 1}]  # fmt: skip
+    tiny = [[1.0, 1.0], [1.04, 1.0], [1.0, 1.04]]  # between the lattice points
+    d["water"]["regions"] = [{"kind": "polygon", "vertices": tiny, "depth": 1}]
     _err(d, "water.regions[0]", "holds no lattice point (spacing 0.1 m)")
     d["water"]["regions"] = [{"kind": "circle", "center": [5, 2], "radius": 1, "level": -1}]
     _err(d, "water.regions[0]", "level is at or below")
