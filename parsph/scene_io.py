@@ -10,7 +10,8 @@ File layout
 ::
 
     [scene]
-    name = "my-lake"        # required
+    name = "my-lake"        # required; the default output folder runs/<name>: no
+                            #   path separator, not "." or ".."
     dim = 1                 # required, 1 or 2
     t_end = 20.0            # required, > 0
 
@@ -20,7 +21,8 @@ File layout
     expr = "max(0, 0.2 - 0.05*(x-10)**2)"   # or: dem = "valley.asc" (2D only)
 
     [water]                 # optional (no water layer when absent)
-    spacing = 0.05          # required, > 0
+    spacing = 0.05          # required, > 0, at most the extent's shortest side, and
+                            #   at most seeding.MAX_LATTICE_POINTS (1e8) lattice points
     manning = 0.0           # optional, >= 0
     density = 1000.0        # optional, > 0
 
@@ -34,8 +36,13 @@ File layout
     #   box:     lo = [...], hi = [...]          (dim numbers each, lo < hi)
     #   circle:  center = [...], radius = r      (an interval center +- r in 1D)
     #   polygon: vertices = [[x, y], ...]        (2D, >= 3 vertices)
-    #   raster:  raster = "depth.asc"            (2D, depth per cell, ESRI ASCII)
-    # Regions must lie inside the terrain extent.
+    #   raster:  raster = "depth.asc"            (2D, depth per cell, ESRI ASCII;
+    #            checked as the DEM: >= 2 x 2 cells, no NODATA/NaN cell, covering
+    #            the terrain extent)
+    # Regions must lie inside the terrain extent.  A point of the layer's lattice
+    # belongs to the first region containing it; the regions must give the layer at
+    # least one particle (depth > 0 there; a level over the terrain) unless an
+    # [[inflow]] feeds it.
 
     [soil]                  # optional (no soil layer when absent); at least one
     spacing = 0.01          #   of [water] and [soil] is required
@@ -56,7 +63,9 @@ File layout
     depth = "(0.7 - (1 - x/5)) / 0.9615"
 
     [[walls]]               # optional, repeated
-    points = [[0.0]]        # 1D: one point; 2D: polyline [[x, y], ...], >= 2 points
+    points = [[0.0]]        # 1D: one point; 2D: polyline [[x, y], ...], >= 2 points,
+                            #   no point repeating the previous one; a wall must
+                            #   touch or cross the terrain extent
 
     [[open]]                # optional, repeated: open (absorbing) boundary lines
     points = [[40.0]]       # 1D: one point; 2D: polyline, >= 2 points; fluid side as walls
@@ -89,7 +98,9 @@ Numbers: integers are accepted where floats are expected, booleans are not.
 Expressions are strings in the safe language of :mod:`parsph.expr`, in ``x``
 (1D) or ``x, y`` (2D).  Relative file paths (DEM, depth rasters) are relative
 to the scene file's directory; when a base directory is known they are
-stored joined to it.
+stored joined to it as absolute paths (resolved once, whatever the working
+directory; a later ``base_dir`` given to the terrain or the seeding leaves them
+unchanged).
 
 Command-line overrides (``--set KEY=VALUE``) use dotted keys, e.g.
 ``scene.t_end=5``, ``water.spacing=0.02``, ``params.emerged=true`` or
@@ -114,6 +125,7 @@ from typing import Any
 import numpy as np
 
 from .expr import ExprError, compile_expr
+from .particles import lattice_cells
 from .scene import (
     RHEOLOGIES,
     RHEOLOGY_PARAMS,
@@ -131,7 +143,8 @@ from .scene import (
     Wall,
     WaterLayer,
 )
-from .terrain import TerrainError, make_terrain, read_esri_ascii
+from .seeding import MAX_LATTICE_POINTS, check_region, lattice_size
+from .terrain import RasterTerrain, TerrainError, make_terrain
 
 __all__ = [
     "apply_overrides",
@@ -287,9 +300,16 @@ def _number_or_expr(value: Any, dim: int, path: str) -> float | str:
 
 
 def _resolve(path: str, base_dir: Path | None) -> str:
+    """``path`` joined to ``base_dir`` once, as an absolute path.
+
+    Absolute paths, and any path when no base directory is known, are kept as
+    given.  The result is absolute so that a later join to a base directory
+    (:func:`parsph.terrain.make_terrain`, :func:`parsph.seeding.region_depth`)
+    leaves it unchanged and it does not depend on the working directory.
+    """
     if base_dir is None or Path(path).is_absolute():
         return path
-    return str(Path(base_dir) / path)
+    return str(Path(base_dir).absolute() / path)
 
 
 # ---------------------------------------------------------------------------
@@ -304,12 +324,29 @@ def _fmt_extent(extent: tuple[tuple[float, float], ...]) -> str:
 def _parse_header(d: Mapping) -> tuple[str, int, float]:
     sc = _table(_required(d, "scene", ""), "scene")
     _check_keys(sc, _SCENE_KEYS, "scene")
-    name = _str(_required(sc, "name", "scene"), "scene.name")
+    name = _scene_name(_required(sc, "name", "scene"))
     dim = _int(_required(sc, "dim", "scene"), "scene.dim")
     if dim not in (1, 2):
         raise SceneError("scene.dim", f"must be 1 or 2, got {dim}")
     t_end = _positive(_required(sc, "t_end", "scene"), "scene.t_end")
     return name, dim, t_end
+
+
+def _scene_name(value: Any) -> str:
+    """Validate ``scene.name``, a plain folder name.
+
+    The name is the default output folder ``runs/<name>``: a path separator,
+    ``.``, ``..`` or a control character would write elsewhere (or fail).
+    """
+    path = "scene.name"
+    name = _str(value, path)
+    if "/" in name or "\\" in name:
+        raise SceneError(path, f"must not contain a path separator, got {name!r}")
+    if name.strip() in (".", ".."):
+        raise SceneError(path, f"must not be '.' or '..', got {name!r}")
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        raise SceneError(path, f"must not contain control characters, got {name!r}")
+    return name
 
 
 def _parse_extent(value: Any, dim: int) -> tuple[tuple[float, float], ...]:
@@ -326,7 +363,10 @@ def _parse_extent(value: Any, dim: int) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: bool) -> Terrain:
+def _parse_terrain(
+    d: Mapping, dim: int, base_dir: Path | None, check_files: bool
+) -> tuple[Terrain, Any]:
+    """The ``[terrain]`` table, and its terrain object (None for an unchecked DEM)."""
     tt = _table(_required(d, "terrain", ""), "terrain")
     _check_keys(tt, _TERRAIN_KEYS, "terrain")
     has_expr, has_dem = "expr" in tt, "dem" in tt
@@ -338,7 +378,7 @@ def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: boo
         extent = _parse_extent(_required(tt, "extent", "terrain"), dim)
         terrain = Terrain(extent=extent, expr=expr)
         _check_expr_finite(terrain, dim)
-        return terrain
+        return terrain, make_terrain(terrain, dim)
     if dim != 2:
         raise SceneError("terrain.dem", "a DEM terrain needs scene.dim = 2")
     dem = _resolve(_str(tt["dem"], "terrain.dem"), base_dir)
@@ -346,11 +386,12 @@ def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: boo
     if not check_files:
         if extent is None:
             raise SceneError("terrain.extent", "required when DEM files are not checked")
-        return Terrain(extent=extent, dem=dem)
+        return Terrain(extent=extent, dem=dem), None
     try:
-        dem_extent = make_terrain(Terrain(extent=((0, 1), (0, 1)), dem=dem), dim).extent
+        bed = make_terrain(Terrain(extent=((0, 1), (0, 1)), dem=dem), dim)
     except TerrainError as exc:
         raise SceneError("terrain.dem", str(exc)) from None
+    dem_extent = bed.extent
     if extent is None:
         extent = dem_extent
     elif not _inside(extent, dem_extent):
@@ -358,7 +399,7 @@ def _parse_terrain(d: Mapping, dim: int, base_dir: Path | None, check_files: boo
             "terrain.extent",
             f"{_fmt_extent(extent)} extends beyond the DEM extent {_fmt_extent(dem_extent)}",
         )
-    return Terrain(extent=tuple(extent), dem=dem)
+    return Terrain(extent=tuple(extent), dem=dem), bed
 
 
 def _check_expr_finite(terrain: Terrain, dim: int) -> None:
@@ -471,7 +512,7 @@ def _parse_shape(
         raise SceneError(f"{path}.kind", f"a region of kind '{kind}' needs scene.dim = 2")
     if kind == "polygon":
         return {"vertices": _parse_polygon(rt, extent, path)}
-    return {"raster": _parse_raster(rt, path, base_dir, check_files)}
+    return {"raster": _parse_raster(rt, path, extent, base_dir, check_files)}
 
 
 def _parse_polygon(rt: Mapping, extent, path: str) -> tuple[tuple[float, float], ...]:
@@ -485,13 +526,27 @@ def _parse_polygon(rt: Mapping, extent, path: str) -> tuple[tuple[float, float],
     return verts  # type: ignore[return-value]
 
 
-def _parse_raster(rt: Mapping, path: str, base_dir: Path | None, check_files: bool) -> str:
-    raster = _resolve(_str(rt["raster"], f"{path}.raster"), base_dir)
-    if check_files:
-        try:
-            read_esri_ascii(raster)
-        except TerrainError as exc:
-            raise SceneError(f"{path}.raster", str(exc)) from None
+def _parse_raster(rt: Mapping, path: str, extent, base_dir: Path | None, check_files: bool) -> str:
+    """The depth raster's path; with ``check_files``, the raster is loaded and checked.
+
+    It is checked as the DEM is: at least 2 x 2 cells, no NODATA or NaN cell
+    (a dry cell is a depth of 0), and its cell-centre extent must cover the
+    terrain extent (the depth is interpolated at every lattice point).
+    """
+    field = f"{path}.raster"
+    raster = _resolve(_str(rt["raster"], field), base_dir)
+    if not check_files:
+        return raster
+    try:
+        grid = RasterTerrain.from_esri_ascii(raster)
+    except TerrainError as exc:
+        raise SceneError(field, str(exc)) from None
+    if not _inside(extent, grid.extent):
+        raise SceneError(
+            field,
+            f"{raster}: the raster's extent {_fmt_extent(grid.extent)} does not cover the "
+            f"terrain extent {_fmt_extent(extent)}",
+        )
     return raster
 
 
@@ -502,7 +557,7 @@ def _parse_water(
         return None
     wt = _table(d["water"], "water")
     _check_keys(wt, _WATER_KEYS, "water")
-    spacing = _positive(_required(wt, "spacing", "water"), "water.spacing")
+    spacing = _spacing(_required(wt, "spacing", "water"), extent, "water.spacing")
     kw: dict[str, float] = {}
     if "manning" in wt:
         kw["manning"] = _nonneg(wt["manning"], "water.manning")
@@ -510,6 +565,28 @@ def _parse_water(
         kw["density"] = _positive(wt["density"], "water.density")
     parsed = _parse_regions(wt, "water", dim, extent, base_dir, check_files)
     return WaterLayer(spacing=spacing, regions=parsed, **kw)
+
+
+def _spacing(value: Any, extent, path: str) -> float:
+    """A layer's particle spacing: > 0, at most the extent's shortest side (one lattice
+    cell fits), and at most ``seeding.MAX_LATTICE_POINTS`` lattice points."""
+    spacing = _positive(value, path)
+    for k, (lo, hi) in enumerate(extent):
+        if lattice_cells(lo, hi, spacing) < 1:
+            raise SceneError(
+                path,
+                f"{spacing:g} m is larger than the terrain extent's side {k} ({hi - lo:g} m): "
+                "no lattice cell fits, the layer would have no particle",
+            )
+    n = lattice_size(extent, spacing)
+    if n > MAX_LATTICE_POINTS:
+        raise SceneError(
+            path,
+            f"{spacing:g} m gives {n:.3g} lattice points over the terrain extent "
+            f"{_fmt_extent(extent)}; at most {MAX_LATTICE_POINTS:.0e} per layer are allowed "
+            "(every rank seeds the whole lattice, some 100 bytes a point)",
+        )
+    return spacing
 
 
 def _parse_regions(
@@ -522,6 +599,47 @@ def _parse_regions(
         _parse_region(r, k, dim, extent, base_dir, check_files, layer)
         for k, r in enumerate(regions)
     )
+
+
+def _check_layer_seeds(layer, name: str, bed, extent, fed: bool, check_files: bool) -> None:
+    """Raise when ``layer``'s regions give it no particle at all and no inflow feeds it.
+
+    As the seeding does, a lattice point belongs to the first region containing
+    it and gets a particle where that region's depth there is > 0 (a level above
+    the terrain; a depth expression or raster > 0, not NaN).  A layer with no
+    particle is an error unless an ``[[inflow]]`` fills it (an empty channel,
+    e.g. the built-in ``inflow-channel``); a region that gives none in a layer
+    that has particles from others is accepted.  A level is measured over the
+    terrain (not over a soil layer below) and walls are not considered.
+    Unchecked raster files (``check_files = False``) leave the layer unchecked.
+    """
+    if layer is None or fed:
+        return
+    if not check_files and any(r.raster is not None for r in layer.regions):
+        return
+    found = []
+    for k, region in enumerate(layer.regions):
+        res = check_region(region, bed, extent, layer.spacing, layer.regions[:k])
+        if res.seeds:
+            return
+        found.append(_no_seed_reason(region, res, layer.spacing))
+    field = f"{name}.regions[0]" if len(found) == 1 else f"{name}.regions"
+    why = found[0] if len(found) == 1 else "; ".join(f"[{k}] {w}" for k, w in enumerate(found))
+    raise SceneError(
+        field,
+        f"the {name} layer would have no particle: {why} (a layer needs at least one "
+        "lattice point with depth > 0 in its first region containing it, unless an "
+        "[[inflow]] feeds it)",
+    )
+
+
+def _no_seed_reason(region: Region, res, spacing: float) -> str:
+    if not res.inside:
+        return f"the region holds no lattice point (spacing {spacing:g} m)"
+    if res.wet:
+        return "its wet lattice points all belong to earlier regions"
+    level = " (the level is at or below the terrain)" if region.level is not None else ""
+    return f"the depth is <= 0 (or NaN) at every lattice point of the region{level}"
 
 
 def _parse_rheology(st: Mapping) -> Rheology:
@@ -579,7 +697,7 @@ def _parse_soil(
     st = _table(d["soil"], "soil")
     _check_keys(st, _SOIL_KEYS, "soil")
     kw: dict[str, Any] = {
-        "spacing": _positive(_required(st, "spacing", "soil"), "soil.spacing"),
+        "spacing": _spacing(_required(st, "spacing", "soil"), extent, "soil.spacing"),
         "rheology": _parse_rheology(st),
         "regions": _parse_regions(st, "soil", dim, extent, base_dir, check_files),
     }
@@ -592,7 +710,7 @@ def _parse_soil(
     return SoilLayer(**kw)
 
 
-def _parse_walls(d: Mapping, dim: int) -> tuple[Wall, ...]:
+def _parse_walls(d: Mapping, dim: int, extent) -> tuple[Wall, ...]:
     walls = []
     for k, w in enumerate(_array(d.get("walls", []), "walls")):
         path = f"walls[{k}]"
@@ -606,8 +724,42 @@ def _parse_walls(d: Mapping, dim: int) -> tuple[Wall, ...]:
                 f"{path}.points", f"a 2D wall needs at least 2 points, got {len(items)}"
             )
         pts = tuple(_vector(p, dim, f"{path}.points[{i}]") for i, p in enumerate(items))
+        _check_wall(pts, dim, extent, path)
         walls.append(Wall(points=pts))
     return tuple(walls)
+
+
+def _check_wall(pts: tuple, dim: int, extent, path: str) -> None:
+    """Raise on a 2D wall with a zero-length segment, or a wall that lies entirely
+    outside the terrain extent (one touching or crossing it is kept)."""
+    if dim == 2:
+        for i in range(len(pts) - 1):
+            if pts[i] == pts[i + 1]:
+                raise SceneError(f"{path}.points[{i + 1}]", "repeats the previous point")
+    segments = list(zip(pts[:-1], pts[1:])) if dim == 2 else [(pts[0], pts[0])]
+    if not any(_segment_meets_box(a, b, extent) for a, b in segments):
+        where = f"at ({pts[0][0]:g}) is" if dim == 1 else "lies entirely"
+        raise SceneError(
+            f"{path}.points", f"the wall {where} outside the terrain extent {_fmt_extent(extent)}"
+        )
+
+
+def _segment_meets_box(a, b, extent, tol: float = 1e-9) -> bool:
+    """Whether the segment from ``a`` to ``b`` (a point if equal) meets the box
+    ``extent`` (Liang-Barsky clipping; the box widened by ``tol`` relative)."""
+    t0, t1 = 0.0, 1.0
+    for k, (lo, hi) in enumerate(extent):
+        pad = tol * max(1.0, abs(lo), abs(hi))
+        lo, hi, d = lo - pad, hi + pad, b[k] - a[k]
+        if d == 0.0:
+            if not lo <= a[k] <= hi:
+                return False
+            continue
+        ta, tb = (lo - a[k]) / d, (hi - a[k]) / d
+        t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+        if t0 > t1:
+            return False
+    return True
 
 
 def _parse_line_points(table: Mapping, dim: int, extent, path: str) -> tuple:
@@ -807,7 +959,8 @@ def scene_from_dict(
         ``--set`` pairs, applied before validation (see :func:`parse_overrides`).
     base_dir : str or Path, optional
         Directory relative file paths are relative to; they are stored joined
-        to it.  Default: kept as given (relative to the working directory).
+        to it, as absolute paths.  Default: kept as given (relative to the
+        working directory).
     source : str, optional
         Original TOML text, stored in ``Scene.source``.
     check_files : bool, optional
@@ -828,7 +981,7 @@ def scene_from_dict(
     base = Path(base_dir) if base_dir is not None else None
     _check_keys(d, _TOP_KEYS, "")
     name, dim, t_end = _parse_header(d)
-    terrain = _parse_terrain(d, dim, base, check_files)
+    terrain, bed = _parse_terrain(d, dim, base, check_files)
     water = _parse_water(d, dim, terrain.extent, base, check_files)
     soil = _parse_soil(d, dim, terrain.extent, base, check_files)
     if water is None and soil is None:
@@ -838,6 +991,12 @@ def scene_from_dict(
             "soil.density",
             f"must exceed water.density = {water.density:g} kg/m^3, got {soil.density:g}",
         )
+    walls = _parse_walls(d, dim, terrain.extent)
+    open_lines = _parse_open(d, dim, terrain.extent)
+    inflow = _parse_inflow(d, dim, terrain.extent, "water" in d)
+    if bed is not None:
+        _check_layer_seeds(water, "water", bed, terrain.extent, bool(inflow), check_files)
+        _check_layer_seeds(soil, "soil", bed, terrain.extent, False, check_files)
     return Scene(
         name=name,
         dim=dim,
@@ -845,9 +1004,9 @@ def scene_from_dict(
         terrain=terrain,
         water=water,
         soil=soil,
-        walls=_parse_walls(d, dim),
-        open=_parse_open(d, dim, terrain.extent),
-        inflow=_parse_inflow(d, dim, terrain.extent, "water" in d),
+        walls=walls,
+        open=open_lines,
+        inflow=inflow,
         gauges=_parse_gauges(d, dim, terrain.extent),
         numerics=_parse_numerics(d).for_dim(dim),
         output=_parse_output(d),

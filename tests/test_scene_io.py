@@ -1,7 +1,9 @@
 """Tests for scene loading, validation, overrides and writing."""
 
 import copy
+import dataclasses
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -334,7 +336,7 @@ def _dem_scene(dem="valley.asc", **terrain):
 def test_dem_scene(tmp_path):
     Z = np.add.outer(np.arange(4.0), np.arange(5.0))
     write_esri_ascii(tmp_path / "valley.asc", 0.0, 0.0, 1.0, Z)
-    H = np.where(Z > 3, np.nan, 0.5)  # NODATA allowed in depth rasters
+    H = np.where(Z > 3, 0.0, 0.5)  # dry cells are 0 (NODATA cells are an error)
     write_esri_ascii(tmp_path / "h0.asc", 0.0, 0.0, 1.0, H)
     # relative paths are relative to the scene file's directory
     (tmp_path / "lake.toml").write_text(
@@ -368,3 +370,262 @@ def test_dem_errors(tmp_path):
     _err(d, "water.regions[0].raster", "h0.asc: file not found", base_dir=tmp_path)
     s = scene_from_dict(_dem_scene("nothere.asc", extent=[[0, 1], [0, 1]]), check_files=False)
     assert s.terrain.dem == "nothere.asc"
+
+
+def _write_dem_tree(root):
+    """``root/dem/good.asc`` (5 x 4 cells, Z = 0) and ``root/sc/s.toml`` using it by
+    relative paths, for the terrain and for a depth raster."""
+    (root / "dem").mkdir()
+    (root / "sc").mkdir()
+    write_esri_ascii(root / "dem" / "good.asc", 0.0, 0.0, 1.0, np.zeros((4, 5)))
+    write_esri_ascii(root / "dem" / "h.asc", 0.0, 0.0, 1.0, np.full((4, 5), 0.2))
+    (root / "sc" / "s.toml").write_text(
+        '[scene]\nname = "d2"\ndim = 2\nt_end = 0.05\n[terrain]\ndem = "../dem/good.asc"\n'
+        '[water]\nspacing = 0.5\n[[water.regions]]\nkind = "raster"\nraster = "../dem/h.asc"\n'
+    )
+
+
+@pytest.mark.parametrize("cwd", [".", "sc", "dem"])
+def test_relative_files_are_joined_to_the_scene_folder_once(tmp_path, monkeypatch, cwd):
+    """A relative DEM or raster path is relative to the scene file's folder, whatever
+    the working directory: the run's terrain and seeding find the files."""
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    _write_dem_tree(tmp_path)
+    monkeypatch.chdir(tmp_path / cwd)
+    ref = {".": "sc/s.toml", "sc": "s.toml", "dem": "../sc/s.toml"}[cwd]
+    r = resolve(ref)
+    sim = Simulation(r.scene, base_dir=r.base_dir)
+    assert sim.layers["water"].n == 8 * 6
+    stored = {"good.asc": r.scene.terrain.dem, "h.asc": r.scene.water.regions[0].raster}
+    for name, path in stored.items():
+        assert Path(path).is_absolute()
+        assert Path(path).resolve() == (tmp_path / "dem" / name).resolve()
+    # stored absolute: the written scene reads back equal from anywhere
+    back = scene_from_dict(tomllib.loads(scene_to_toml(r.scene)), base_dir="elsewhere")
+    assert back == dataclasses.replace(r.scene, source="")
+
+
+@pytest.mark.parametrize("name", ["../escaped", "/tmp/abs", "a/b", "a\\b", "..", ".", "a\nb", " "])
+def test_scene_name_must_be_a_plain_folder_name(name):
+    """The name is the default output folder runs/<name>: it must not escape it."""
+    e = _err(_mod(["scene", "name"], name), "scene.name")
+    assert any(w in str(e) for w in ("separator", "'.' or '..'", "control", "empty")), str(e)
+
+
+def test_scene_name_plain_names_are_accepted():
+    for name in ("my-lake", "lake_2.v1", "a..b", "Lituya bay"):
+        assert scene_from_dict(_mod(["scene", "name"], name)).name == name
+
+
+@pytest.mark.parametrize(
+    ("path", "text", "field"),
+    [
+        (["terrain", "expr"], "+".join(["x"] * 3000), "terrain.expr"),  # the parser's limit
+        (["terrain", "expr"], "+".join(["x"] * 201), "terrain.expr"),  # deeper than MAX_DEPTH
+        (["water", "regions", 1, "depth"], "-" * 5000 + "x", "water.regions[1].depth"),
+        (
+            ["water", "regions", 1, "velocity"],
+            ["**".join(["x"] * 300)],
+            "water.regions[1].velocity[0]",
+        ),
+    ],
+)
+def test_too_deeply_nested_expressions_are_scene_errors(path, text, field):
+    _err(_mod(path, text), field, "too deeply nested")
+
+
+def test_expressions_up_to_the_depth_limit_are_accepted():
+    from parsph.expr import MAX_DEPTH
+
+    s = scene_from_dict(_mod(["terrain", "expr"], "+".join(["0.001*x"] * (MAX_DEPTH // 2))))
+    assert s.terrain.expr.count("x") == MAX_DEPTH // 2
+    s = scene_from_dict(_mod(["water", "regions", 1, "depth"], "-" * (MAX_DEPTH - 1) + "x"))
+    assert s.water.regions[1].depth.count("-") == MAX_DEPTH - 1
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("ncols 5\nnrows 4\nxllcorner 0\nyllcorner 0\ncellsize 1\n0 0 0\n" + "0 " * 17, "ragged"),
+        ("ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\ncellsize 2\n0 0\n0 0\n", "dupl"),
+    ],
+)
+def test_dem_ragged_rows_and_duplicate_keys_name_the_field(tmp_path, text, match):
+    (tmp_path / "bad.asc").write_text(text)
+    e = _err(_dem_scene("bad.asc"), "terrain.dem", match, base_dir=tmp_path)
+    assert "bad.asc" in str(e)
+
+
+def _raster_scene(tmp_path, H, x0=0.0, y0=0.0):
+    write_esri_ascii(tmp_path / "valley.asc", 0.0, 0.0, 1.0, np.zeros((4, 5)))
+    write_esri_ascii(tmp_path / "h0.asc", x0, y0, 1.0, H)
+    return _dem_scene()
+
+
+@pytest.mark.parametrize(
+    ("H", "match"),
+    [
+        (np.where(np.arange(20.0).reshape(4, 5) == 7, np.nan, 0.5), "1 NODATA/NaN cell"),
+        (np.full((4, 5), np.nan), "20 NODATA/NaN cell"),
+        (np.full((1, 1), 0.5), "at least 2 x 2 cells"),
+        (np.full((2, 5), 0.5), "does not cover the terrain extent"),
+    ],
+)
+def test_bad_depth_rasters_name_the_region_field(tmp_path, H, match):
+    """Checked as the DEM: before the run, not by a traceback in the seeding."""
+    e = _err(_raster_scene(tmp_path, H), "water.regions[0].raster", match, base_dir=tmp_path)
+    assert "h0.asc" in str(e)
+
+
+def test_depth_raster_nodata_value_cells_are_an_error(tmp_path):
+    d = _raster_scene(tmp_path, np.full((4, 5), 0.5))
+    text = (tmp_path / "h0.asc").read_text().splitlines()
+    text[-1] = "-9999 " + text[-1].split(maxsplit=1)[1]  # NODATA_value -9999
+    (tmp_path / "h0.asc").write_text("\n".join(text) + "\n")
+    _err(d, "water.regions[0].raster", "1 NODATA/NaN cell", base_dir=tmp_path)
+
+
+def test_good_depth_raster_seeds(tmp_path):
+    from parsph.simulation import Simulation
+
+    H = np.where(np.arange(6)[:, None] < 3, 0.0, np.full((6, 7), 0.5))  # dry south half
+    s = scene_from_dict(_raster_scene(tmp_path, H, x0=-1.0, y0=-1.0), base_dir=tmp_path)
+    water = Simulation(s).layers["water"]  # a larger raster than the terrain extent
+    assert water.n > 0 and np.all(water.h[water.x[:, 1] > 2.1] == 0.5)
+
+
+@pytest.mark.parametrize(
+    ("points", "field", "match"),
+    [
+        ([[1.0, 1.0], [1.0, 1.0]], "walls[1].points[1]", "repeats the previous point"),
+        ([[1.0, 1.0], [2.0, 1.0], [2.0, 1.0], [3, 2]], "walls[1].points[2]", "repeats the"),
+        ([[10.0, 10.0], [20.0, 10.0]], "walls[1].points", "entirely outside the terrain"),
+        ([[-1.0, 5.0], [11.0, 5.0], [11.0, -1.0]], "walls[1].points", "entirely outside"),
+    ],
+)
+def test_2d_wall_errors(points, field, match):
+    d = copy.deepcopy(D2)
+    d["walls"].append({"points": points})
+    _err(d, field, match)
+
+
+def test_1d_wall_outside_the_extent():
+    _err(_mod(["walls", 0, "points"], [[50.0]]), "walls[0].points", "at (50) is outside the")
+
+
+@pytest.mark.parametrize(
+    "points",
+    [
+        [[-1.0, 0.0], [11.0, 0.0]],  # along the extent's edge, beyond its corners
+        [[-1.0, 2.0], [11.0, 2.0]],  # across the extent, no point inside
+        [[10.0, 4.0], [12.0, 6.0]],  # touching a corner
+        [[1.0, 1.0], [2.0, 1.0], [1.0, 1.0]],  # back to a point, not the previous one
+    ],
+)
+def test_2d_walls_meeting_the_extent_are_kept(points):
+    d = copy.deepcopy(D2)
+    d["walls"].append({"points": points})
+    assert scene_from_dict(d).walls[1].points == tuple(tuple(p) for p in points)
+
+
+def test_1d_walls_on_the_extent_ends_are_kept():
+    d = _mod(["walls"], [{"points": [[0.0]]}, {"points": [[25.0]]}])
+    assert len(scene_from_dict(d).walls) == 2
+
+
+def _one_region(region, base=None):
+    return _mod(["water", "regions"], [region], base)
+
+
+@pytest.mark.parametrize(
+    ("region", "match"),
+    [
+        ({"kind": "all", "level": -1.0}, "the level is at or below the terrain"),
+        ({"kind": "all", "depth": "-0.3"}, "depth is <= 0 (or NaN) at every lattice point"),
+        ({"kind": "all", "depth": "log(-1)"}, "depth is <= 0 (or NaN)"),
+        ({"kind": "all", "depth": 0.0}, "depth is <= 0"),
+        ({"kind": "box", "lo": [5.01], "hi": [5.02], "depth": 0.1}, "holds no lattice point"),
+        ({"kind": "circle", "center": [5.0], "radius": 0.01, "depth": 0.1}, "no lattice point"),
+    ],
+)
+def test_a_layer_without_particles_names_its_region(region, match):
+    e = _err(_one_region(region), "water.regions[0]", match)
+    assert "would have no particle" in str(e) and "[[inflow]]" in str(e)
+
+
+def test_a_soil_layer_without_particles_names_its_region():
+    d = _lake()
+    d["soil"] = {"spacing": 0.1, "regions": [{"kind": "box", "lo": [1], "hi": [2], "depth": 0}]}
+    _err(d, "soil.regions[0]", "soil layer would have no particle")
+
+
+def test_a_layer_whose_wet_regions_are_all_covered_names_the_regions():
+    """First match wins: a dry 'all' region first takes every lattice point."""
+    regions = [{"kind": "all", "depth": 0.0}, {"kind": "box", "lo": [1], "hi": [2], "depth": 1}]
+    e = _err(_mod(["water", "regions"], regions), "water.regions", "[1] its wet lattice points")
+    assert "[0] the depth is <= 0" in str(e)
+
+
+def test_a_dry_region_beside_wet_ones_and_an_inflow_fed_layer_are_accepted():
+    d = _lake()
+    d["water"]["regions"].append({"kind": "box", "lo": [5.01], "hi": [5.02], "depth": 0.1})
+    d["water"]["regions"].append({"kind": "all", "level": -1.0})
+    assert len(scene_from_dict(d).water.regions) == 4
+    d = _one_region({"kind": "all", "depth": 0.0})
+    d["inflow"] = [{"points": [[0.0]], "discharge": 0.1, "depth": 0.05}]
+    assert scene_from_dict(d).inflow[0].discharge == 0.1
+
+
+def test_a_2d_layer_without_particles():
+    d = copy.deepcopy(D2)
+    tiny = [[1.0, 1.0], [1.04, 1.0], [1.0, 1.04]]  # between the lattice points
+    d["water"]["regions"] = [{"kind": "polygon", "vertices": tiny, "depth": 1}]
+    _err(d, "water.regions[0]", "holds no lattice point (spacing 0.1 m)")
+    d["water"]["regions"] = [{"kind": "circle", "center": [5, 2], "radius": 1, "level": -1}]
+    _err(d, "water.regions[0]", "level is at or below")
+
+
+def test_a_dry_scene_is_refused_by_the_cli_before_anything_is_written(tmp_path, capsys):
+    from parsph.cli import main
+
+    scene = tmp_path / "dry.toml"
+    dry = scene_from_dict(_one_region({"kind": "all", "level": 0.5}))
+    scene.write_text(scene_to_toml(dry).replace("level = 0.5", "level = -1.0"))
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "parsph: error: scene field 'water.regions[0]'" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "match"),
+    [
+        (["water", "spacing"], 30.0, "water.spacing", "larger than the terrain extent's side 0"),
+        (["water", "spacing"], 1e6, "water.spacing", "no lattice cell fits"),
+        (["water", "spacing"], 1e-12, "water.spacing", "2.5e+13 lattice points"),
+        (["water", "spacing"], 1e-320, "water.spacing", "inf lattice points"),
+        (["terrain", "extent"], [[0.0, 1e12]], "water.spacing", "at most 1e+08 per layer"),
+    ],
+)
+def test_spacing_must_give_a_lattice_that_fits(path, value, field, match):
+    _err(_mod(path, value), field, match)
+
+
+def test_spacing_limits_in_2d_and_for_soil():
+    _err(_mod(["water", "spacing"], 5.0, D2), "water.spacing", "side 1 (4 m)")
+    assert scene_from_dict(_mod(["water", "spacing"], 4.0, D2)).water.spacing == 4.0
+    d = copy.deepcopy(D2)
+    d["soil"] = {"spacing": 1e-5, "density": 2000.0, "regions": [{"kind": "all", "depth": 1}]}
+    _err(d, "soil.spacing", "4e+11 lattice points")
+
+
+def test_lattice_size_matches_the_lattice():
+    from parsph.particles import lattice
+    from parsph.seeding import MAX_LATTICE_POINTS, lattice_size
+
+    for extent, spacing in ((((0, 25),), 0.05), (((0, 10), (0, 4)), 0.37), (((0, 1),), 1.0)):
+        assert lattice_size(extent, spacing) == len(lattice(extent, spacing))
+    assert lattice_size(((0, 1e12),), 0.1) > MAX_LATTICE_POINTS
