@@ -187,9 +187,10 @@ def _check_header(h: dict[str, float], name: str) -> tuple[int, int, float, floa
 def read_esri_ascii(path: str | Path, *, allow_nodata: bool = True) -> EsriGrid:
     """Read an ESRI ASCII grid.
 
-    The header gives each key once; the data are ``nrows`` lines of ``ncols``
-    values each, north row first (blank lines are skipped).  Anything else
-    raises :class:`TerrainError`.
+    The header gives each key once; the data are ``nrows`` rows of ``ncols``
+    values, north row first, each row starting on a new line (a row may wrap over
+    several lines; blank lines are skipped).  Anything else raises
+    :class:`TerrainError`.
 
     Parameters
     ----------
@@ -236,18 +237,23 @@ def read_esri_ascii(path: str | Path, *, allow_nodata: bool = True) -> EsriGrid:
 
 
 def _check_rows(lines: list[str], nhead: int, ncols: int, nrows: int, name: str) -> None:
-    """Raise unless the data are ``nrows`` lines of ``ncols`` values each (blank lines
-    aside): a grid whose rows are ragged is misread even when the total count fits."""
-    rows = [(k, line.split()) for k, line in enumerate(lines[nhead:], nhead + 1)]
-    rows = [(k, parts) for k, parts in rows if parts]
-    for r, (k, parts) in enumerate(rows):
-        if len(parts) != ncols:
+    """Raise unless every data row starts on a new line: a row may be wrapped over
+    several lines (as some writers do), but a line holding the end of one row and
+    the start of the next means the rows are ragged, and such a grid is misread
+    even when the total count fits.  Blank lines are skipped."""
+    done = 0  # values before this line
+    for k, line in enumerate(lines[nhead:], nhead + 1):
+        count = len(line.split())
+        inside = (done // ncols + 1) * ncols  # the first row end after ``done``
+        if done + count > inside:
             raise TerrainError(
-                f"{name}: ragged rows: data row {r + 1} (line {k}) has {len(parts)} values, "
-                f"expected ncols = {ncols}"
+                f"{name}: ragged rows: line {k} holds values {done + 1}-{done + count}, "
+                f"across the end of data row {inside // ncols} (ncols = {ncols}; a row "
+                "may wrap over lines, but each must start on a new line)"
             )
-    if len(rows) != nrows:
-        raise TerrainError(f"{name}: expected nrows = {nrows} data rows, found {len(rows)}")
+        done += count
+    if done != ncols * nrows:  # pragma: no cover -- the caller counted the values
+        raise TerrainError(f"{name}: expected {ncols * nrows} values, found {done}")
 
 
 def _raise_bad_cells(grid: EsriGrid, bad: np.ndarray, name: str) -> None:

@@ -140,9 +140,9 @@ def test_wrong_number_of_values(tmp_path):
 @pytest.mark.parametrize(
     ("data", "match"),
     [
-        ("1 2 3\n4 5 6 7 8 9 10\n" + "0 0 0 0 0\n" * 2, r"data row 1 \(line 6\) has 3"),
-        ("1 2 3 4 5 6 7 8 9 10\n11 12 13 14 15 16 17 18 19 20\n", "has 10 values"),
-        ("1 2 3 4 5\n\n6 7 8 9 10\n11 12 13 14 15 16 17 18 19 20\n", r"row 3 \(line 9\) has 10"),
+        ("1 2 3\n4 5 6 7 8 9 10\n" + "0 0 0 0 0\n" * 2, r"line 7 holds values 4-10, .* row 1 "),
+        ("1 2 3 4 5 6 7 8 9 10\n11 12 13 14 15 16 17 18 19 20\n", r"line 6 holds values 1-10"),
+        ("1 2 3 4 5\n\n6 7 8 9 10\n11 12 13 14 15 16 17 18 19 20\n", r"line 9 holds .* row 3 "),
     ],
 )
 def test_ragged_rows_are_rejected_even_when_the_count_fits(tmp_path, data, match):
@@ -150,6 +150,12 @@ def test_ragged_rows_are_rejected_even_when_the_count_fits(tmp_path, data, match
     with pytest.raises(TerrainError, match=match) as e:
         read_esri_ascii(p)
     assert "g.asc: ragged rows" in str(e.value) and "ncols = 5" in str(e.value)
+
+
+def test_a_row_may_wrap_over_lines(tmp_path):
+    """Some writers wrap long rows: each row starts on a new line, read in order."""
+    p = _write(tmp_path, "ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2\n3\n4\n5 6\n")
+    assert read_esri_ascii(p).values.tolist() == [[4.0, 5.0, 6.0], [1.0, 2.0, 3.0]]
 
 
 def test_blank_lines_between_rows_are_skipped(tmp_path):
