@@ -186,13 +186,18 @@ def _run(args) -> int:
 
     stop = StopRequest().install()  # before the slow imports: a signal is never lost
     seam = make_seam()
-    threads = args.threads or int(os.environ.get("NUMBA_NUM_THREADS", "1"))
-    try:
-        import numba
+    import numba
 
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    except (ImportError, ValueError):
-        pass
+    most = numba.config.NUMBA_NUM_THREADS  # Numba's pool (NUMBA_NUM_THREADS, or the cores)
+    wanted = args.threads or (most if "NUMBA_NUM_THREADS" in os.environ else 1)
+    threads = min(wanted, most)
+    if wanted > most and seam.is_root:
+        print(
+            f"parsph: note: --threads {wanted} is more than Numba's pool of {most} "
+            f"threads (NUMBA_NUM_THREADS); running {threads}",
+            file=sys.stderr,
+        )
+    numba.set_num_threads(threads)  # the summary reports the number that runs
     from parsph.run import (
         CheckpointPolicy,
         load_checkpoint,

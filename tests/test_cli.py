@@ -147,6 +147,19 @@ def test_bad_option_is_an_error_naming_it(tmp_path, capsys, option):
     assert not out.exists()
 
 
+def test_threads_beyond_numbas_pool_run_the_pool_and_say_so(tmp_path, capsys, monkeypatch):
+    import numba
+
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", 1)
+    out = tmp_path / "run"
+    sets = ["--set", "water.spacing=0.1", "--set", "scene.t_end=0.1"]
+    assert (
+        main(["run", "dam-break-dry", "--out", str(out), "--quiet", "--threads", "3", *sets]) == 0
+    )
+    assert "--threads 3 is more than Numba's pool of 1" in capsys.readouterr().err
+    assert json.loads((out / "summary.json").read_text())["threads"] == 1  # what ran
+
+
 def test_restart_until_must_be_a_finite_time(tmp_path, capsys):
     for until in ("nan", "inf", "0"):
         with pytest.raises(SystemExit) as stop:
