@@ -11,7 +11,7 @@ column normal to the bed) :math:`\\sum V (|w|^2/2 + g (Z + \\kappa h/2))`
 safeguard of ``[numerics]`` (0 by default, 1 in ``lituya``).  Writes
 ``benchmarks/results/curvature_valley.csv``.
 
-    python benchmarks/curvature_valley.py [--spacing 0.02] [--t-end 4]
+    python benchmarks/curvature_valley.py [--spacing 0.02] [--t-end 4] [--threads 1]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import math
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from parsph.scene_io import scene_from_dict
@@ -79,7 +80,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--spacing", type=float, default=0.02)
     ap.add_argument("--t-end", type=float, default=4.0)
+    ap.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
     a = ap.parse_args()
+    # one thread, as parsph run: a second one only spins on 50 particles, and on a busy
+    # machine the spinning made a 4 s run take 294 s instead of 4 s
+    numba.set_num_threads(a.threads)
     cases = [(d, c, 0.0) for d in (0.05, 0.3) for c in (False, True)] + [(0.05, True, 1.0)]
     rows = [run(c, a.spacing, a.t_end, d, x) for d, c, x in cases]
     head = ("depth m", "curvature", "relax", "column", "SH", "steps", "wall s")
