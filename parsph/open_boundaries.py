@@ -330,7 +330,14 @@ class OpenNetwork:
     exterior wedge of a corner where open lines meet, or the joint of two pieces
     of a polyline).  Beyond an end no other open segment shares (an open line
     meeting a wall) nothing is outside: the wall's images cover the corner.
-    Convex corners only: at a reflex corner of open lines the rule is ambiguous.
+    Convex corners only, turning left (towards the fluid) by at most 90 deg: beyond
+    90 deg part of a corner's exterior wedge lies on the fluid side of the segment
+    that wins the nearest-point tie and is taken as fluid, and at a reflex corner
+    (a right turn) the fluid points nearest the corner get an outward normal
+    (``inward = (foot - x) / dist``).  :mod:`parsph.scene_io` refuses the other
+    shapes (turn backs, crossings, reflex or sharper corners, lines winding past
+    themselves; test ``test_open_network_corner_rule``).  A closed convex loop
+    (the reflection-2d ``curved`` rim) is handled: its last point is its first.
 
     The buffer lattice is the layer's seeding lattice (cell centres
     :math:`x_0 + (k + 1/2)\\,\\Delta x` of the terrain extent) continued beyond

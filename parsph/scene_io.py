@@ -31,6 +31,9 @@ File layout
     level = 0.5             # exactly one of: level = <number>,
                             #   depth = <number >= 0 or expression>, raster = "h0.asc"
     velocity = [0.0]        # optional, one number or expression per dimension
+                            # depth and velocity finite at every lattice point the region
+                            #   seeds, and not so large that the CFL step alone needs
+                            #   > 1e12 steps to t_end (scene_io.MAX_STEPS)
 
     # kind-specific keys:
     #   box:     lo = [...], hi = [...]          (dim numbers each, lo < hi)
@@ -68,7 +71,9 @@ File layout
                             #   touch or cross the terrain extent
 
     [[open]]                # optional, repeated: open (absorbing) boundary lines
-    points = [[40.0]]       # 1D: one point; 2D: polyline, >= 2 points; fluid side as walls
+    points = [[40.0]]       # 1D: one point; 2D: polyline, >= 2 points; fluid side as walls;
+                            #   convex: corners turn left (to the fluid) by <= 90 deg, no
+                            #   turn back or crossing; lines meet only end to start
     level = 1.0             # still-water free-surface elevation outside (m), or a
                             #   time series [[t0, level0], [t1, level1], ...]
     treatment = "absorbing" # optional: "absorbing" (Riemann invariants) or "outflow"
@@ -77,6 +82,8 @@ File layout
     points = [[0.0]]        # as for open lines (the fluid side is the inflow side)
     discharge = 0.1         # per unit width, m^2/s, and/or depth = <m>: at least one;
                             #   each a number >= 0 or a series [[t, value], ...]
+    # An open or inflow point (1D) or segment (2D) may not lie on a wall, an open line or
+    # an inflow: closer than half the finest layer spacing (scene_io.ON_LINE) they coincide.
 
     [[gauges]]              # optional, repeated
     name = "G1"             # optional, default "G<n>"; unique
@@ -143,7 +150,7 @@ from .scene import (
     Wall,
     WaterLayer,
 )
-from .seeding import MAX_LATTICE_POINTS, check_region, lattice_size
+from .seeding import MAX_LATTICE_POINTS, check_region, first_non_finite, lattice_size
 from .terrain import RasterTerrain, TerrainError, make_terrain
 
 __all__ = [
@@ -633,6 +640,58 @@ def _check_layer_seeds(layer, name: str, bed, extent, fed: bool, check_files: bo
     )
 
 
+MAX_STEPS = 1e12  # an initial state needing more CFL steps than this to reach t_end is refused
+_G = 9.81  # as parsph.physics.water.G, for the wave speed of an initial depth
+
+
+def _check_layer_values(
+    layer, name: str, bed, extent, check_files: bool, t_end: float, num: Numerics
+) -> None:
+    """Raise when a region's initial depth or velocity expression is not finite (NaN,
+    +-inf) at a lattice point the seeding gives it (:func:`parsph.seeding.first_non_finite`),
+    or so large that it is infinite for the run.
+
+    "So large": a particle with that speed :math:`|u|`, or that wave speed
+    :math:`\\sqrt{g h}`, on its own makes the CFL step
+    :math:`cfl\\,l_{factor}\\,\\Delta x / speed` so short that the run needs more than
+    ``MAX_STEPS`` (1e12) steps to reach ``t_end`` (e.g. ``1/(x - 5.05)`` at the lattice
+    point 5.050000000000001: 1.1e15 m/s, a step of 1e-17 s).  The field is the region's
+    ``depth`` or ``velocity[d]``; the message gives the lattice point and the value.  A
+    NaN fails the run at its first step, a huge value creeps at a step of ~1e-16 s.
+    Unchecked raster files (``check_files = False``) leave their regions unchecked.
+    """
+    if layer is None:
+        return
+    v_max = MAX_STEPS * num.cfl * num.l_factor * layer.spacing / t_end
+    h_max = v_max * v_max / _G
+    for k, region in enumerate(layer.regions):
+        if region.raster is not None and not check_files:
+            continue
+        bad = first_non_finite(
+            region, bed, extent, layer.spacing, layer.regions[:k], max_depth=h_max, max_speed=v_max
+        )
+        if bad is None:
+            continue
+        at = ", ".join(f"{c:g}" for c in bad.point)
+        if bad.key == "depth":
+            field, what, limit = f"{name}.regions[{k}].depth", "initial depth", f"{h_max:.3g} m"
+        else:
+            field = f"{name}.regions[{k}].velocity[{bad.component}]"
+            what, limit = "initial velocity", f"{v_max:.3g} m/s"
+        why = (
+            "not finite"
+            if not math.isfinite(bad.value)
+            else f"above {limit}, at which the CFL step alone would need more than "
+            f"{MAX_STEPS:.0e} steps to reach t_end"
+        )
+        raise SceneError(
+            field,
+            f"the {what} is {bad.value:.6g} at the lattice point ({at}) of this region, "
+            f"{why}: it must be finite at every lattice point the region seeds (the "
+            "velocity where the depth is > 0)",
+        )
+
+
 def _no_seed_reason(region: Region, res, spacing: float) -> str:
     if not res.inside:
         return f"the region holds no lattice point (spacing {spacing:g} m)"
@@ -822,6 +881,258 @@ def _parse_open(d: Mapping, dim: int, extent) -> tuple[OpenLine, ...]:
     return tuple(lines)
 
 
+# ---------------------------------------------------------------------------
+# Boundaries together: walls, open lines, inflows
+# ---------------------------------------------------------------------------
+
+ON_LINE = 0.5  # two boundary points or lines closer than this many (finest) spacings coincide
+TURN_TOL = 1e-9  # sine / cosine tolerance of the corner rules (round-off of unit tangents)
+
+
+def _segments(pts) -> list[tuple[np.ndarray, np.ndarray]]:
+    a = np.asarray(pts, float)
+    return [(a[i], a[i + 1]) for i in range(len(a) - 1)]
+
+
+def _cross(u, v) -> float:
+    return float(u[0] * v[1] - u[1] * v[0])
+
+
+def _lies_along(a0, a1, b0, b1, tol: float) -> bool:
+    """Whether segment b runs along segment a over more than ``tol``: the part of b whose
+    projection falls on a is longer than ``tol`` and both its ends are within ``tol`` of
+    a's line.  Segments meeting end to end, or crossing, do not."""
+    la = float(np.hypot(*(a1 - a0)))
+    lb = float(np.hypot(*(b1 - b0)))
+    t = (a1 - a0) / la
+    g0, g1 = float((b0 - a0) @ t), float((b1 - a0) @ t)
+    f0, f1 = _cross(t, b0 - a0), _cross(t, b1 - a0)
+    if abs(g1 - g0) <= 1e-15 * max(1.0, la):
+        lo, hi = (0.0, 1.0) if -tol <= g0 <= la + tol else (1.0, 0.0)
+    else:
+        u0, u1 = sorted(((0.0 - g0) / (g1 - g0), (la - g0) / (g1 - g0)))
+        lo, hi = max(u0, 0.0), min(u1, 1.0)
+    if (hi - lo) * lb <= tol:
+        return False
+    return abs(f0 + lo * (f1 - f0)) <= tol and abs(f0 + hi * (f1 - f0)) <= tol
+
+
+def _seg_distance(a0, a1, b0, b1) -> float:
+    """Distance between two 2D segments (0 where they cross)."""
+    da, db = a1 - a0, b1 - b0
+    den = _cross(da, db)
+    if den != 0.0:
+        s = _cross(b0 - a0, db) / den
+        u = _cross(b0 - a0, da) / den
+        if 0.0 <= s <= 1.0 and 0.0 <= u <= 1.0:
+            return 0.0
+
+    def point_seg(p, q0, q1):
+        d = q1 - q0
+        s = min(max(float((p - q0) @ d) / float(d @ d), 0.0), 1.0)
+        return float(np.hypot(*(p - q0 - s * d)))
+
+    return min(point_seg(a0, b0, b1), point_seg(a1, b0, b1), point_seg(b0, a0, a1),
+               point_seg(b1, a0, a1))  # fmt: skip
+
+
+def _near_pairs(a: list, b: list, pad: float):
+    """Index pairs (i, j) of segments a[i] = (p0, p1), b[j] whose bounding boxes, widened
+    by ``pad``, overlap (the only ones that can touch or run along each other)."""
+    if not a or not b:
+        return []
+    pa = np.array([[np.minimum(p, q), np.maximum(p, q)] for p, q in a])  # (n, 2, 2)
+    pb = np.array([[np.minimum(p, q), np.maximum(p, q)] for p, q in b])
+    ok = np.all(
+        (pa[:, None, 0] <= pb[None, :, 1] + pad) & (pb[None, :, 0] <= pa[:, None, 1] + pad),
+        axis=2,
+    )
+    return list(zip(*(ix.tolist() for ix in np.nonzero(ok)), strict=True))
+
+
+def _fmt_pt(p) -> str:
+    return "(" + ", ".join(f"{c:g}" for c in p) + ")"
+
+
+def _check_coincident(items: list[tuple[str, str, tuple]], dim: int, tol: float) -> None:
+    """Raise when a boundary item (an open line or an inflow) lies on an earlier one
+    (a wall, an open line, an inflow): the same point in 1D, a segment running along
+    another's over more than ``tol`` in 2D.  ``items``: (kind, path, points), walls first;
+    walls are not compared with each other."""
+    for j, (kind_j, path_j, pts_j) in enumerate(items):
+        if kind_j == "wall":
+            continue
+        for kind_i, path_i, pts_i in items[:j]:
+            what = {"wall": "a wall", "open": "an open line", "inflow": "an inflow line"}[kind_i]
+            if dim == 1:
+                if abs(pts_j[0][0] - pts_i[0][0]) < tol:
+                    raise SceneError(
+                        f"{path_j}.points[0]",
+                        f"the point x = {pts_j[0][0]:g} lies on {what} ({path_i} at x = "
+                        f"{pts_i[0][0]:g}; points closer than {ON_LINE:g} spacing = {tol:g} m "
+                        "coincide): a boundary point is one of a wall, an open line or an inflow",
+                    )
+                continue
+            sj, si = _segments(pts_j), _segments(pts_i)
+            for k, i in _near_pairs(sj, si, tol):
+                (b0, b1), (a0, a1) = sj[k], si[i]
+                if _lies_along(a0, a1, b0, b1, tol) or _lies_along(b0, b1, a0, a1, tol):
+                    raise SceneError(
+                        f"{path_j}.points",
+                        f"its segment {k} ({_fmt_pt(b0)} to {_fmt_pt(b1)}) lies on {what} "
+                        f"({path_i}, segment {_fmt_pt(a0)} to {_fmt_pt(a1)}; lines closer "
+                        f"than {ON_LINE:g} spacing = {tol:g} m coincide): a boundary line is "
+                        "one of a wall, an open line or an inflow",
+                    )
+
+
+def _check_open_shapes(lines: tuple[OpenLine, ...], tol: float) -> None:
+    """Raise on open polylines the open-boundary code does not handle (2D).
+
+    :class:`parsph.open_boundaries.OpenNetwork` treats all open lines as one set of
+    segments: a point is outside when it is on the outer side of its nearest segment,
+    the exterior wedge of a corner counted where two segments share an end.  This is
+    right only for *convex* corners turning by at most 90 deg: beyond 90 deg part of
+    the exterior wedge lies on the fluid side of the segment that wins the nearest-point
+    tie and is taken as fluid, and at a reflex corner (a right turn) the fluid particles
+    nearest the corner get an outward normal.  So, with the OpenNetwork's own joint
+    tolerance (1e-9 of the largest coordinate) and ``TURN_TOL`` for the angles:
+
+    * a segment may not run back along another one (lines closer than ``tol``, as
+      :func:`_check_coincident`): a turn back, or a repeated line;
+    * two segments meet only at a joint, the end of one and the start of the next (of
+      the same line, or of another line starting where this one ends; the last point
+      of a line on its first makes a closed loop, as the reflection-2d ``curved`` rim):
+      no crossing or touching, no two lines starting (or ending) at the same point;
+    * every joint turns left (towards the fluid) by at most 90 deg, or goes straight on;
+    * each chain of joined lines is convex: every point of it lies on the fluid side of
+      (or on) each of its segments' lines; a left-turning line that winds round past
+      itself (a spiral) or crosses itself fails this.
+    """
+    pts = [np.asarray(ln.points, float) for ln in lines]
+    scale = 1e-9 * max(1.0, max(float(np.abs(p).max()) for p in pts))
+    segs = []  # (line, index in line, a0, a1)
+    for k, p in enumerate(pts):
+        segs += [(k, i, p[i], p[i + 1]) for i in range(len(p) - 1)]
+
+    def joined(u, v) -> bool:  # u's end is v's start
+        return bool(np.abs(u[3] - v[2]).max() <= scale) and (
+            u[0] != v[0] or v[1] == u[1] + 1 or (v[1] == 0 and u[1] == len(pts[u[0]]) - 2)
+        )
+
+    def name(sg) -> str:
+        return f"open[{sg[0]}] segment {sg[1]} ({_fmt_pt(sg[2])} to {_fmt_pt(sg[3])})"
+
+    boxes = [(sg[2], sg[3]) for sg in segs]
+    pairs = [(i, j) for j, i in _near_pairs(boxes, boxes, max(tol, scale)) if i < j]
+    # 1. running along each other
+    for i, j in pairs:
+        a, b = segs[i], segs[j]
+        if _lies_along(a[2], a[3], b[2], b[3], tol) or _lies_along(b[2], b[3], a[2], a[3], tol):
+            why = "the line turns back on itself" if a[0] == b[0] else "the two lines coincide"
+            raise SceneError(
+                f"open[{b[0]}].points",
+                f"{name(b)} runs along {name(a)} (closer than {ON_LINE:g} spacing = "
+                f"{tol:g} m): {why}, with the fluid side of one on the outer side of the "
+                "other",
+            )
+    # 2. contacts other than joints
+    for i, j in pairs:
+        a, b = segs[i], segs[j]
+        if joined(a, b) or joined(b, a):
+            continue
+        if _seg_distance(a[2], a[3], b[2], b[3]) > scale:
+            continue
+        starts = np.abs(a[2] - b[2]).max() <= scale
+        ends = np.abs(a[3] - b[3]).max() <= scale
+        if (starts and a[1] == 0 and b[1] == 0) or (
+            ends and a[1] == len(pts[a[0]]) - 2 and b[1] == len(pts[b[0]]) - 2
+        ):
+            which = "start" if starts else "end"
+            raise SceneError(
+                f"open[{b[0]}].points",
+                f"open[{a[0]}] and open[{b[0]}] both {which} at "
+                f"{_fmt_pt(b[2] if starts else b[3])}: where open lines meet, one must "
+                "start where the other ends (the fluid is on the left of each; reversed, "
+                "their fluid sides disagree)",
+            )
+        same = " (the line crosses itself)" if a[0] == b[0] else ""
+        raise SceneError(
+            f"open[{b[0]}].points",
+            f"{name(b)} crosses or touches {name(a)}{same} away from a joint: open lines "
+            "meet only end to "
+            "start (parsph.open_boundaries.OpenNetwork takes the outside of a point from "
+            "its nearest segment, which is ambiguous where segments cross)",
+        )
+    links = [(segs[i], segs[j]) for i, j in pairs if joined(segs[i], segs[j])]
+    links += [(segs[j], segs[i]) for i, j in pairs if joined(segs[j], segs[i])]
+    # 3. corners
+    for a, b in links:
+        ta = (a[3] - a[2]) / np.hypot(*(a[3] - a[2]))
+        tb = (b[3] - b[2]) / np.hypot(*(b[3] - b[2]))
+        cr, dt = _cross(ta, tb), float(ta @ tb)
+        deg = math.degrees(math.atan2(cr, dt))
+        field = f"open[{a[0]}].points[{a[1] + 1}]" if a[0] == b[0] else f"open[{b[0]}].points[0]"
+        if cr < -TURN_TOL:
+            p = pts[a[0]]
+            closed = len(p) > 2 and bool(np.abs(p[-1] - p[0]).max() <= scale)
+            loop = " (a closed loop run clockwise, the fluid outside it)" if closed else ""
+            raise SceneError(
+                field,
+                f"the open boundary turns right by {-deg:.4g} deg at {_fmt_pt(a[3])}, a "
+                f"reflex corner{loop}: the open-boundary code handles convex corners "
+                "only (at a reflex corner the fluid particles nearest the corner get an "
+                "outward normal, parsph.open_boundaries.OpenNetwork); use a wall there "
+                "or open lines that do not meet",
+            )
+        if dt < -TURN_TOL:
+            raise SceneError(
+                field,
+                f"the open boundary turns left by {deg:.4g} deg at {_fmt_pt(a[3])}: the "
+                "open-boundary code handles corners turning by at most 90 deg (beyond, "
+                "part of the corner's exterior wedge is taken as fluid, "
+                "parsph.open_boundaries.OpenNetwork)",
+            )
+    # 4. convex chains: every point on the fluid side of every segment of its chain
+    chain = list(range(len(pts)))  # union of lines joined end to start
+
+    def root(k):
+        while chain[k] != k:
+            k = chain[k]
+        return k
+
+    for a, b in links:
+        if a[0] != b[0]:
+            chain[root(a[0])] = root(b[0])
+    for a in segs:
+        t = (a[3] - a[2]) / np.hypot(*(a[3] - a[2]))
+        for k, p in enumerate(pts):
+            if root(k) != root(a[0]):
+                continue
+            d = (p[:, 1] - a[2][1]) * t[0] - (p[:, 0] - a[2][0]) * t[1]
+            if (d < -scale).any():
+                i = int(np.argmin(d))
+                raise SceneError(
+                    f"open[{k}].points[{i}]",
+                    f"the point {_fmt_pt(p[i])} lies {-d[i]:.4g} m beyond the line of {name(a)}, "
+                    "on its outer side: the open boundary winds round past itself; a chain of "
+                    "open lines must be convex, every point on the fluid side of each of its "
+                    "segments",
+                )
+
+
+def _check_boundaries(walls, open_lines, inflow, dim: int, spacing: float) -> None:
+    """Raise when boundary items contradict each other (see :func:`_check_coincident`
+    and :func:`_check_open_shapes`); ``spacing`` is the finest layer spacing."""
+    tol = ON_LINE * spacing
+    items = [("wall", f"walls[{k}]", w.points) for k, w in enumerate(walls)]
+    items += [("open", f"open[{k}]", ln.points) for k, ln in enumerate(open_lines)]
+    items += [("inflow", f"inflow[{k}]", f.points) for k, f in enumerate(inflow)]
+    _check_coincident(items, dim, tol)
+    if dim == 2 and open_lines:
+        _check_open_shapes(open_lines, tol)
+
+
 def _parse_inflow(d: Mapping, dim: int, extent, has_water: bool) -> tuple[Inflow, ...]:
     flows = []
     for k, item in enumerate(_array(d.get("inflow", []), "inflow")):
@@ -994,7 +1305,12 @@ def scene_from_dict(
     walls = _parse_walls(d, dim, terrain.extent)
     open_lines = _parse_open(d, dim, terrain.extent)
     inflow = _parse_inflow(d, dim, terrain.extent, "water" in d)
+    finest = min(layer.spacing for layer in (water, soil) if layer is not None)
+    _check_boundaries(walls, open_lines, inflow, dim, finest)
+    numerics = _parse_numerics(d).for_dim(dim)
     if bed is not None:
+        for layer, lname in ((water, "water"), (soil, "soil")):
+            _check_layer_values(layer, lname, bed, terrain.extent, check_files, t_end, numerics)
         _check_layer_seeds(water, "water", bed, terrain.extent, bool(inflow), check_files)
         _check_layer_seeds(soil, "soil", bed, terrain.extent, False, check_files)
     return Scene(
@@ -1008,7 +1324,7 @@ def scene_from_dict(
         open=open_lines,
         inflow=inflow,
         gauges=_parse_gauges(d, dim, terrain.extent),
-        numerics=_parse_numerics(d).for_dim(dim),
+        numerics=numerics,
         output=_parse_output(d),
         params=_parse_params(d),
         source=source,

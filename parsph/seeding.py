@@ -125,6 +125,83 @@ def check_region(
     return RegionCheck(inside, wet, False)
 
 
+class NonFinite(NamedTuple):
+    """A non-finite initial value found by :func:`first_non_finite`."""
+
+    key: str  # "depth" or "velocity"
+    component: int  # the velocity component (0 for the depth)
+    point: tuple[float, ...]  # the lattice point
+    value: float
+
+
+def first_non_finite(
+    region: Region,
+    terrain,
+    extent,
+    spacing: float,
+    earlier: Sequence[Region] = (),
+    base_dir=None,
+    chunk: int = CHUNK,
+    max_depth: float = math.inf,
+    max_speed: float = math.inf,
+) -> NonFinite | None:
+    """The first lattice point where ``region``'s initial depth or velocity expression is
+    not finite (NaN or +-inf), or above ``max_depth`` / ``max_speed`` in magnitude, or None.
+
+    The points visited are those :func:`seed_layer` gives this region: the lattice
+    points it contains that no region in ``earlier`` took (first match wins).  The
+    depth expression is checked at each of them, as the seeding evaluates it (before
+    the clip at 0: a NaN or -inf is not a dry point but an error), a velocity
+    expression where the depth is > 0 (where a particle is seeded; the depth over
+    ``terrain``, walls and a soil layer under the water not considered, so possibly a
+    few more points than the seeding keeps).  Levels and rasters are finite by
+    validation and are not evaluated, nor are constants within the bounds; a region
+    with nothing to evaluate is not visited at all (a depth raster is read, relative
+    to ``base_dir``, only for a velocity expression).
+    """
+    if not (_needs_look(region.depth, max_depth) or _velocity_look(region, max_speed)):
+        return None
+    depth = depth_function(region, base_dir)
+    with np.errstate(all="ignore"):  # a non-finite value is what is looked for here
+        return _first_non_finite(
+            region, terrain, extent, spacing, earlier, chunk, depth, max_depth, max_speed
+        )
+
+
+def _needs_look(spec, limit: float) -> bool:
+    """An expression, or a constant above ``limit`` in magnitude."""
+    return isinstance(spec, str) or (spec is not None and not abs(spec) <= limit)
+
+
+def _velocity_look(region: Region, limit: float) -> bool:
+    return any(_needs_look(c, limit) for c in (region.velocity or ()))
+
+
+def _first_non_finite(region, terrain, extent, spacing, earlier, chunk, depth, h_max, v_max):
+    for p in _lattice_chunks(extent, spacing, _bounding_box(region, extent), chunk):
+        p = p[region_mask(region, p)]
+        for other in earlier:
+            p = p[~region_mask(other, p)] if len(p) else p
+        if len(p) == 0:
+            continue
+        if _needs_look(region.depth, h_max):
+            raw = _value(region.depth, p)
+            bad = ~np.isfinite(raw) | (raw > h_max)
+            if bad.any():
+                i = int(np.argmax(bad))
+                return NonFinite("depth", 0, tuple(float(c) for c in p[i]), float(raw[i]))
+        wet = p[depth(p, terrain.elevation(p)) > 0.0]
+        for d, comp in enumerate(region.velocity or ()):
+            if not _needs_look(comp, v_max) or len(wet) == 0:
+                continue
+            v = _value(comp, wet)
+            bad = ~np.isfinite(v) | (np.abs(v) > v_max)
+            if bad.any():
+                i = int(np.argmax(bad))
+                return NonFinite("velocity", d, tuple(float(c) for c in wet[i]), float(v[i]))
+    return None
+
+
 def _bounding_box(region: Region, extent) -> list[tuple[float, float]]:
     if region.kind == "box":
         return list(zip(region.lo, region.hi, strict=True))

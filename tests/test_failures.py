@@ -1,6 +1,7 @@
 """A run that goes wrong stops at once, says what happened and keeps a diagnostic snapshot."""
 
 import json
+import math
 
 import numpy as np
 
@@ -32,10 +33,12 @@ def test_nan_is_detected_and_reported(tmp_path, monkeypatch):
     assert (out / "failure.h5").exists()
 
 
-def test_an_overflowing_speed_fails_instead_of_stalling(tmp_path):
+def test_an_overflowing_speed_fails_instead_of_stalling(tmp_path, monkeypatch):
     """A speed of 1e200 m/s overflows the CFL limit to a zero step: the run fails at
     once (before, the collapse check, relative to the first step, never fired and the
-    run stepped by 0 s forever)."""
+    run stepped by 0 s forever).  Validation refuses such an initial speed
+    (scene_io.MAX_STEPS); lifted here to reach the run's own guard."""
+    monkeypatch.setattr("parsph.scene_io.MAX_STEPS", math.inf)
     out = tmp_path / "run"
     sets = ["water.spacing=0.1", "water.regions[0].velocity=[1e200]", "scene.t_end=0.1"]
     code = main(

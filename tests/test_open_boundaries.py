@@ -398,3 +398,94 @@ def test_reflection_run_ended_before_the_reflected_window_reports_nan():
     sets = {"params.case": "line45", "params.wall_case": False, "scene.t_end": 0.2}
     _, m, _ = simulate("reflection-2d", **sets)
     assert math.isnan(m["window_coefficient"])
+
+
+def _basin(*open_points):
+    """A 4 m x 2 m basin, wall along y = 0, with open lines through ``open_points``."""
+    return {
+        "scene": {"name": "b2", "dim": 2, "t_end": 0.05},
+        "terrain": {"extent": [[0.0, 4.0], [0.0, 2.0]], "expr": "0"},
+        "water": {"spacing": 0.1, "regions": [{"kind": "all", "depth": 0.2}]},
+        "walls": [{"points": [[0.0, 0.0], [4.0, 0.0]]}],
+        "open": [{"points": p, "level": 0.2} for p in open_points],
+    }
+
+
+@pytest.mark.parametrize(
+    ("lines", "field", "match"),
+    [
+        ([[[4, 0], [4, 2], [4, 1]]], "open[0].points", "the line turns back on itself"),
+        ([[[1, 0.5], [3, 1.5], [3, 0.5], [1, 1.5]]], "open[0].points", "the line crosses itself"),
+        ([[[3, 0], [3, 1], [4, 1]]], "open[0].points[1]", "turns right by 90 deg at (3, 1)"),
+        (  # a closed loop with the fluid outside: reflex corners only
+            [[[1, 0.5], [1, 1.5], [3, 1.5], [3, 0.5], [1, 0.5]]],
+            "open[0].points[1]",
+            "a closed loop run clockwise",
+        ),
+        ([[[4, 0], [4, 2], [3.5, 0.5]]], "open[0].points[1]", "at most 90 deg"),
+        (  # a convex line joined to another at a reflex corner
+            [[[3.5, 0], [3.5, 1]], [[3.5, 1], [3.6, 2]]],
+            "open[1].points[0]",
+            "reflex corner",
+        ),
+        (  # left turns of 90 deg, winding round past its start (a spiral)
+            [[[1, 0.2], [3, 0.2], [3, 1.8], [1, 1.8], [1, 0.5], [2.5, 0.5], [2.5, 1.5]]],
+            "open[0].points[0]",
+            "winds round past itself",
+        ),
+        ([[[4, 2], [4, 0.5]], [[4, 2], [0, 2]]], "open[1].points", "both start at (4, 2)"),
+        ([[[2, 0.5], [2, 1.5]], [[1, 1], [3, 1]]], "open[1].points", "crosses or touches"),
+    ],
+)
+def test_open_polylines_the_network_does_not_handle_are_refused(lines, field, match):
+    """OpenNetwork handles convex corners turning left by at most 90 deg (see
+    test_open_network_corner_rule); every other shape ran without a word."""
+    with pytest.raises(SceneError) as info:
+        scene_from_dict(_basin(*lines))
+    assert info.value.field == field and match in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize(
+    "lines",
+    [
+        [[[4, 0], [4, 1], [4, 2]]],  # straight on
+        [[[4, 0], [4, 2]], [[4, 2], [0, 2]]],  # two lines, a 90 deg left corner
+        [[[4, 0], [4, 2], [0, 2]]],  # the same corner in one line
+        [[[1, 0.5], [3, 0.5], [3, 1.5], [1, 1.5], [1, 0.5]]],  # a convex closed loop
+        [[[4, 0], [4, 2]], [[0, 2], [0, 0]]],  # two lines that do not meet
+    ],
+)
+def test_convex_open_polylines_are_kept(lines):
+    assert len(scene_from_dict(_basin(*lines)).open) == len(lines)
+
+
+def test_open_network_corner_rule():
+    """Why corners must turn left by at most 90 deg: on a grid round the corner of a
+    two-segment line, OpenNetwork.locate takes every point on the right side for
+    turns of 30-90 deg; beyond 90 deg it takes some exterior points for fluid, and at
+    any right turn it gives fluid points nearest the corner an outward normal."""
+    from types import SimpleNamespace
+
+    from parsph.open_boundaries import OpenLine as Line
+    from parsph.open_boundaries import OpenNetwork
+
+    ext = ((-5.0, 5.0), (-5.0, 5.0))
+    g = np.linspace(-1.0, 1.0, 101)
+    x = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
+
+    def errors(turn):
+        a = math.radians(turn)
+        pts = [[-2.0, 0.0], [0.0, 0.0], [2.0 * math.cos(a), 2.0 * math.sin(a)]]
+        net = OpenNetwork([Line(SimpleNamespace(points=pts, level=0.0), 2, ext, 0)], 2, ext, 0.1)
+        _, _, dist, foot, inward, out = net.locate(x)
+        d_a, d_b = x[:, 1], x @ np.array([-math.sin(a), math.cos(a)])
+        fluid = (d_a > 0) & (d_b > 0) if turn > 0 else (d_a > 0) | (d_b > 0)
+        clear = (np.abs(d_a) > 1e-6) & (np.abs(d_b) > 1e-6)
+        wrong_side = int(((out == fluid) & clear).sum())
+        outward = int((fluid & (dist > 1e-9) & (np.sum(inward * (x - foot), axis=1) < -1e-9)).sum())
+        return wrong_side, outward
+
+    for turn in (30.0, 60.0, 90.0):
+        assert errors(turn) == (0, 0)
+    assert errors(120.0)[0] > 0
+    assert errors(-10.0)[1] > 0 and errors(-90.0)[1] > 0

@@ -544,7 +544,6 @@ def _one_region(region, base=None):
     [
         ({"kind": "all", "level": -1.0}, "the level is at or below the terrain"),
         ({"kind": "all", "depth": "-0.3"}, "depth is <= 0 (or NaN) at every lattice point"),
-        ({"kind": "all", "depth": "log(-1)"}, "depth is <= 0 (or NaN)"),
         ({"kind": "all", "depth": 0.0}, "depth is <= 0"),
         ({"kind": "box", "lo": [5.01], "hi": [5.02], "depth": 0.1}, "holds no lattice point"),
         ({"kind": "circle", "center": [5.0], "radius": 0.01, "depth": 0.1}, "no lattice point"),
@@ -574,6 +573,7 @@ def test_a_dry_region_beside_wet_ones_and_an_inflow_fed_layer_are_accepted():
     d["water"]["regions"].append({"kind": "all", "level": -1.0})
     assert len(scene_from_dict(d).water.regions) == 4
     d = _one_region({"kind": "all", "depth": 0.0})
+    d["walls"] = []  # an inflow on the wall point x = 0 is refused
     d["inflow"] = [{"points": [[0.0]], "discharge": 0.1, "depth": 0.05}]
     assert scene_from_dict(d).inflow[0].discharge == 0.1
 
@@ -629,3 +629,130 @@ def test_lattice_size_matches_the_lattice():
     for extent, spacing in ((((0, 25),), 0.05), (((0, 10), (0, 4)), 0.37), (((0, 1),), 1.0)):
         assert lattice_size(extent, spacing) == len(lattice(extent, spacing))
     assert lattice_size(((0, 1e12),), 0.1) > MAX_LATTICE_POINTS
+
+
+@pytest.mark.parametrize(
+    ("region", "field", "match"),
+    [
+        ({"kind": "all", "level": 0.5, "velocity": ["log(-1)"]}, "velocity[0]", "is nan at"),
+        ({"kind": "all", "level": 0.5, "velocity": ["1/(x - x)"]}, "velocity[0]", "is inf at"),
+        ({"kind": "all", "level": 0.5, "velocity": [1e200]}, "velocity[0]", "1e+12 steps"),
+        ({"kind": "all", "depth": "log(-1)"}, "depth", "is nan at"),  # was a dry layer
+        ({"kind": "all", "depth": "sqrt(x - 5)"}, "depth", "is nan at the lattice point (0.025)"),
+        ({"kind": "all", "depth": "-1/(x - x)"}, "depth", "is -inf at"),
+        ({"kind": "all", "depth": "1e300"}, "depth", "1e+12 steps"),
+    ],
+)
+def test_a_non_finite_initial_depth_or_velocity_names_the_region_field(region, field, match):
+    """The seeding evaluates these at every lattice point of the region; a NaN failed the
+    run at its first step (exit 1), an inf or a huge value crept at a step of 1e-16 s."""
+    _err(_one_region(region), f"water.regions[0].{field}", match)
+
+
+def test_a_non_finite_velocity_counts_only_where_particles_are_seeded():
+    inf_below_5 = "max(0.1, 1/max(x - 5, 0))"  # inf for x <= 5
+    d = _one_region({"kind": "all", "level": 0.5, "velocity": [inf_below_5]})
+    _err(d, "water.regions[0].velocity[0]", "is inf at the lattice point (0.025)")
+    # lattice points taken by an earlier region, and dry points, are not the region's
+    d["water"]["regions"].insert(0, {"kind": "box", "lo": [0.0], "hi": [5.01], "level": 0.5})
+    assert scene_from_dict(d).water.regions[1].velocity == (inf_below_5,)
+    d["water"]["regions"] = [{"kind": "all", "depth": "0.3*(x > 5)", "velocity": [inf_below_5]}]
+    assert len(scene_from_dict(d).water.regions) == 1
+
+
+def test_a_non_finite_velocity_is_refused_by_the_cli_before_anything_is_written(tmp_path, capsys):
+    from parsph.cli import main
+
+    scene = tmp_path / "nan.toml"
+    d = _one_region({"kind": "all", "level": 0.5, "velocity": ["0.0"]})
+    scene.write_text(scene_to_toml(scene_from_dict(d)).replace('"0.0"', '"log(-1)"'))
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "parsph: error: scene field 'water.regions[0].velocity[0]'" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("extra", "field", "match"),
+    [
+        ({"open": [{"points": [[0.0]], "level": 0.5}]}, "open[0].points[0]", "lies on a wall"),
+        ({"open": [{"points": [[0.02]], "level": 0.5}]}, "open[0].points[0]", "walls[0] at x = 0"),
+        (
+            {"open": [{"points": [[25.0]], "level": 0.5}, {"points": [[25.0]], "level": 0.5}]},
+            "open[1].points[0]",
+            "lies on an open line (open[0] at x = 25",
+        ),
+        (
+            {"inflow": [{"points": [[0.0]], "discharge": 0.1}]},
+            "inflow[0].points[0]",
+            "lies on a wall",
+        ),
+        (
+            {
+                "open": [{"points": [[25.0]], "level": 0.5}],
+                "inflow": [{"points": [[25.0]], "discharge": 0.1}],
+            },
+            "inflow[0].points[0]",
+            "lies on an open line",
+        ),
+    ],
+)
+def test_1d_boundary_points_on_each_other_are_refused(extra, field, match):
+    """Points closer than half the spacing (0.05 m here) are the same boundary point."""
+    d = _lake()
+    d.update(extra)
+    _err(d, field, match)
+
+
+def test_1d_boundary_points_apart_are_kept():
+    d = _lake()
+    d["open"] = [{"points": [[0.03]], "level": 0.5}, {"points": [[25.0]], "level": 0.5}]
+    d["inflow"] = [{"points": [[24.9]], "discharge": 0.1}]
+    s = scene_from_dict(d)
+    assert len(s.open) == 2 and len(s.inflow) == 1
+
+
+@pytest.mark.parametrize(
+    ("extra", "field", "match"),
+    [
+        ({"open": [{"points": [[2, 0], [5, 0]], "level": 0.3}]}, "open[0].points", "on a wall"),
+        (  # parallel to the wall, 0.04 m (< half a spacing) inside
+            {"open": [{"points": [[9.96, 4.0], [9.96, 1.0]], "level": 0.3}]},
+            "open[0].points",
+            "lies on a wall (walls[0], segment (10, 0) to (10, 4)",
+        ),
+        (
+            {"open": [{"points": [[0, 4], [0, 0]], "level": 0.3}] * 2},
+            "open[1].points",
+            "lies on an open line (open[0]",
+        ),
+        (
+            {
+                "open": [{"points": [[0, 4], [0, 0]], "level": 0.3}],
+                "inflow": [{"points": [[0, 4], [0, 0]], "discharge": 0.1}],
+            },
+            "inflow[0].points",
+            "lies on an open line (open[0]",
+        ),
+        (
+            {"inflow": [{"points": [[10, 4], [10, 2]], "discharge": 0.1}]},
+            "inflow[0].points",
+            "lies on a wall",
+        ),
+    ],
+)
+def test_2d_boundary_lines_on_each_other_are_refused(extra, field, match):
+    d = copy.deepcopy(D2)
+    d.update(extra)
+    _err(d, field, match)
+
+
+def test_2d_boundary_lines_meeting_or_crossing_walls_are_kept():
+    d = copy.deepcopy(D2)
+    d["open"] = [
+        {"points": [[10.0, 4.0], [0.0, 4.0]], "level": 0.3},  # from the wall's end
+        {"points": [[0.0, 4.0], [0.0, 0.0]], "level": 0.3},  # on to the wall's start
+    ]
+    d["inflow"] = [{"points": [[10.0, 1.0], [8.0, 3.0]], "discharge": 0.1}]  # oblique to it
+    assert len(scene_from_dict(d).open) == 2
