@@ -20,14 +20,6 @@ def pytest_configure(config):
         numba.set_num_threads(1)
 
 
-def pytest_collection_modifyitems(config, items):
-    # the slow validation cases first (each group in file order): pytest-xdist hands
-    # tests to its workers in this order, so the long cases (up to 3 minutes) start
-    # at once and the short ones fill in around them, instead of one long case
-    # starting near the end while the other worker has nothing left to run
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
-
-
 def simulate(name: str, **sets):
     """Run built-in scene ``name`` with ``--set`` style overrides; returns (sim, metrics)."""
     r = resolve(
