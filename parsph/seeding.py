@@ -112,17 +112,25 @@ def check_region(
     """
     depth = depth_function(region, base_dir)
     inside = wet = False
-    for p in _lattice_chunks(extent, spacing, _bounding_box(region, extent), chunk):
-        p = p[region_mask(region, p)]
+    for p, free in _region_points(region, extent, spacing, earlier, chunk):
         inside = inside or len(p) > 0
-        p = p[depth(p, terrain.elevation(p)) > 0.0] if len(p) else p
-        wet = wet or len(p) > 0
-        taken = np.zeros(len(p), bool)
-        for other in earlier:
-            taken |= region_mask(other, p)
-        if not taken.all():
+        wet_here = depth(p, terrain.elevation(p)) > 0.0 if len(p) else np.zeros(0, bool)
+        wet = wet or bool(wet_here.any())
+        if (wet_here & free).any():
             return RegionCheck(True, True, True)
     return RegionCheck(inside, wet, False)
+
+
+def _region_points(region: Region, extent, spacing: float, earlier, chunk: int):
+    """The lattice points in ``region``, ``chunk`` points of its bounding box at a time,
+    each chunk with the mask of the points no region in ``earlier`` took (the first
+    region containing a point gets it, as in :func:`seed_layer`)."""
+    for p in _lattice_chunks(extent, spacing, _bounding_box(region, extent), chunk):
+        p = p[region_mask(region, p)]
+        free = np.ones(len(p), bool)
+        for other in earlier:
+            free &= ~region_mask(other, p) if len(p) else free
+        yield p, free
 
 
 class NonFinite(NamedTuple):
@@ -178,10 +186,8 @@ def _velocity_look(region: Region, limit: float) -> bool:
 
 
 def _first_non_finite(region, terrain, extent, spacing, earlier, chunk, depth, h_max, v_max):
-    for p in _lattice_chunks(extent, spacing, _bounding_box(region, extent), chunk):
-        p = p[region_mask(region, p)]
-        for other in earlier:
-            p = p[~region_mask(other, p)] if len(p) else p
+    for p, free in _region_points(region, extent, spacing, earlier, chunk):
+        p = p[free]
         if len(p) == 0:
             continue
         if _needs_look(region.depth, h_max):
