@@ -188,6 +188,7 @@ class Numerics:
     water_relax: float = 0.0
     water_relax_width: float = 0.25  # water_relax acts where V/h < this many seeding spacings
     stretch_cap: float = 0.0  # > 0: a depth stops falling at l = this many seeding l (0: off)
+    sparse_fill: bool = True  # a sparse kernel takes its base's slope exactly (water.sparse_fill)
     edge_noise: float | None = None  # None: EDGE_NOISE[dim] (see for_dim)
     depth_floor: float = 1e-6
     dt_max: float = 1.0

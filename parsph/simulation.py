@@ -44,6 +44,7 @@ from parsph.terrain import make_terrain
 LAYERS = ("water", "soil")
 SPREAD_CAP = 4.0  # an isolated particle spreads to at most this many seeding smoothing lengths
 NO_LOAD = np.empty(0)  # water_rates: no second field to differentiate
+BASE_STEP = 1e-3  # the base's slope for water.sparse_fill: central difference over this x spacing
 
 
 def _vhv(hess: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -549,7 +550,7 @@ class Simulation:
             # no water above, or a flat bed under every particle: kappa = 1, the load's
             # gradient is part of grad(eta) and nothing is added
             load = NO_LOAD
-        accel, dlnh, deficit, grad_eta, g_load = water.water_rates(
+        accel, dlnh, deficit, grad_eta, g_load, short = water.water_rates(
             wk.x,
             wk.v,
             wk.h,
@@ -568,6 +569,15 @@ class Simulation:
             load,
         )
         x = wk.x[:n]
+        if self.num.sparse_fill:
+            # where the kernel moments cannot be inverted the base's slope is taken
+            # exactly, not measured from too few neighbours (water.sparse_fill)
+            sparse = np.flatnonzero(np.any(short != 0.0, axis=1))
+            if len(sparse):
+                step = BASE_STEP * getattr(self.scene, name).spacing
+                fill = water.sparse_fill(short[sparse], self._gradient(base, x[sparse], step))
+                grad_eta[sparse] += fill
+                accel[sparse] -= self.g * fill
         alone = np.flatnonzero(np.diff(wk.start[: n + 1]) == 0)
         if len(alone):
             # an isolated particle sees no divergence: its stored depth relaxes to its own
@@ -646,6 +656,16 @@ class Simulation:
             dlnh = np.where(wk.l[:n] >= cap, np.maximum(dlnh, 0.0), dlnh)
         self._check_term(name, x, accel, f"{name} edge term (surface drop at a front)")
         return accel, dlnh
+
+    def _gradient(self, f, p: np.ndarray, delta: float) -> np.ndarray:
+        """Central difference :math:`(f(p + \\delta e_a) - f(p - \\delta e_a)) / 2\\delta` of a
+        field ``f`` of points (a layer's base), shape (n, dim)."""
+        n, d = p.shape
+        e = delta * np.eye(d)
+        # one call for the 2 d points around each: (+e_0, -e_0, +e_1, -e_1) blocks
+        values = f(np.concatenate([p + s * e[a] for a in range(d) for s in (1.0, -1.0)]))
+        values = values.reshape(d, 2, n)
+        return ((values[:, 0] - values[:, 1]) / (2.0 * delta)).T
 
     def _add_drag(self, ww: Work, ws: Work, out: dict) -> None:
         reach = max(ww.reach, ws.reach)

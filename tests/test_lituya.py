@@ -85,7 +85,7 @@ def test_impact_velocity_within_15_percent_of_the_experiment(default_run):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 261 m (-50 %) against 524 m (Fritz 2001) since the soil feels the "
+    reason="measured 282 m (-46 %) against 524 m (Fritz 2001) since the soil feels the "
     "water's full buoyancy on slopes (455 m before, with the soil under water driven too "
     "hard); see CHANGELOG 'Known gaps'",
 )
@@ -97,7 +97,7 @@ def test_runup_within_15_percent_of_the_experiment(default_run):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 176.1 m at x = 885 m (+15.9 %) against 152 m (seed Table 2); "
+    reason="measured 175.5 m at x = 885 m (+15.5 %) against 152 m (seed Table 2); "
     "see CHANGELOG 'Known gaps'",
 )
 def test_wave_height_at_885m_within_15_percent(default_run):
@@ -108,7 +108,7 @@ def test_wave_height_at_885m_within_15_percent(default_run):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="the total energy rises by 0.96 % of the energy released (from 10 s: the "
+    reason="the total energy rises by 0.93 % of the energy released (from 10 s: the "
     "soil climbing the headland toe); see CHANGELOG 'Known gaps'",
 )
 def test_energy_never_grows(default_run):

@@ -150,3 +150,70 @@ def test_artificial_viscosity_only_takes_energy_out():
     assert float(p.sum()) < -0.1 * scale
     none = powers(sim, full, rates_without(sim, {}))["water"]
     assert np.all(none == 0.0)
+
+
+def _surface_gradient(x, h, V, l, bed_slope):
+    """Corrected free-surface gradient of a layer of uniform depth on the plane
+    b = bed_slope . x, with and without :func:`sparse_fill`: all pairs within
+    the support 2 (l_i + l_j)/2 are neighbours."""
+    from parsph.physics.water import sparse_fill, water_rates
+
+    n, dim = x.shape
+    eta = x @ bed_slope + h
+    nbr = [
+        [j for j in range(n) if j != i and np.linalg.norm(x[i] - x[j]) < l[i] + l[j]]
+        for i in range(n)
+    ]
+    start = np.cumsum([0] + [len(js) for js in nbr]).astype(np.int64)
+    flat = np.array([j for js in nbr for j in js], dtype=np.int64)
+    out = water_rates(
+        x, np.zeros_like(x), h, V, l, eta, start, flat, n, 0.0, 9.81, 1e-6,
+        np.empty((n, 4)), np.empty(len(flat)), 0.0, np.empty(0),
+    )  # fmt: skip
+    grad, short = out[3], out[5]
+    filled = grad + sparse_fill(short, np.tile(bed_slope, (n, 1)))
+    return grad, filled, short
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["lone", "film-pair", "line-2d", "lone-2d"],
+)
+def test_a_layer_parallel_to_a_planar_bed_feels_its_slope_however_sparse(case):
+    """A surface parallel to a planar bed has the bed's gradient.  The corrected
+    gradient gets it wherever the kernel moments can be inverted; where they cannot
+    (a lone particle, a film pair as in lituya at 96 s: 3 m apart, l = 45 m and 2 m,
+    a 2D line of particles) it got a fraction of it, or none, and sparse_fill makes
+    it exact."""
+    if case == "lone":
+        x, h, V = np.array([[3.0]]), np.array([0.5]), np.array([2.0])
+        slope = np.array([0.84])
+    elif case == "film-pair":  # lituya at 96 s on the headland (tan 40 deg = 0.84), l 45 / 2 m
+        x, h, V = np.array([[1854.3], [1857.3]]), np.array([0.56, 0.56]), np.array([19.4, 0.86])
+        slope = np.array([0.84])
+    elif case == "line-2d":  # three in a row along x, the bed rising along y and x
+        x = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]])
+        h, V = np.full(3, 0.2), np.full(3, 0.002)
+        slope = np.array([0.3, -0.5])
+    else:
+        x, h, V = np.array([[1.0, 2.0]]), np.array([0.1]), np.array([0.001])
+        slope = np.array([0.2, 0.7])
+    l = 1.3 * (V / h) ** (1.0 / x.shape[1])
+    grad, filled, short = _surface_gradient(x, h, V, l, slope)
+    np.testing.assert_allclose(filled, np.tile(slope, (len(x), 1)), rtol=1e-12, atol=1e-12)
+    assert np.all(np.any(short != 0.0, axis=1))  # every particle here is sparse
+    # without the fill the slope is lost: not at all, or a small part of it
+    assert np.all(np.abs(grad @ slope) <= 0.5 * slope @ slope)
+
+
+def test_sparse_fill_leaves_a_full_kernel_unchanged():
+    """On the seeding lattice away from its ends the moments are inverted: ``short``
+    is exactly zero and the gradient is the corrected one, exact for the plane."""
+    x = np.arange(20.0)[:, None] * 0.1
+    h, V = np.full(20, 0.3), np.full(20, 0.03)
+    l = 1.3 * V / h
+    grad, filled, short = _surface_gradient(x, h, V, l, np.array([-0.25]))
+    inner = slice(3, 17)
+    assert np.all(short[inner] == 0.0)
+    np.testing.assert_allclose(grad[inner, 0], -0.25, rtol=1e-12)
+    assert np.array_equal(filled[inner], grad[inner])

@@ -289,8 +289,8 @@ def test_each_scene_runs_only_its_operators(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured (absorbing right end at 10 m) runout 4.52 m (+8.2 %) and wave height "
-    "0.427 m (-2.7 %; -0.84 % at water spacing 0.0025 m, test below) against Bouchut et al. "
+    reason="measured (absorbing right end at 10 m) runout 4.63 m (+10.7 %) and wave height "
+    "0.426 m (-2.9 %; -0.55 % at water spacing 0.0025 m, test below) against Bouchut et al. "
     "4.18 m / 0.439 m; the same equations on a grid converge to 5.27 m "
     "(benchmarks/fv_bouchut.py); see CHANGELOG 'Known gaps'",
 )
@@ -305,7 +305,8 @@ def test_bouchut_lake_table_1():
 def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
     """Table 1's wave height, 0.439 m within 1 %, at a water spacing of 0.0025 m (soil at
     the seed's 0.0033 m).  At 0.02 / 0.01 / 0.005 / 0.0025 / 0.00125 m the crest at
-    3 s is 0.4271 / 0.4308 / 0.4331 / 0.4353 / 0.4367 m (README validation table): the
+    3 s is 0.4271 / 0.4308 / 0.4331 / 0.4353 / 0.4367 m (README validation table; before
+    ``numerics.sparse_fill``, with it 0.4262 m at 0.02 m and 0.4366 m at 0.0025 m): the
     seed's water spacing, 0.02 m, is too coarse for the wave, while the runout does not
     move with the water (4.52-4.53 m at every spacing; the test above)."""
     _, m, _ = simulate("bouchut-lake", **{"params.water_spacing": 0.0025, "params.t_end": 3.0})

@@ -1,5 +1,7 @@
 """Water layer against exact solutions (thresholds of issue #2, at default resolution)."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -92,3 +94,105 @@ points = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0]]
         sim.step(3.0)
     assert np.abs(sim.water.v).max() <= 1e-3
     assert np.abs(sim.water.h + sim.elevation(sim.water.x) - 0.2).max() <= 1e-3
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+def test_a_lone_drop_thrown_up_a_slope_stops_at_the_height_of_its_speed(dim):
+    """A single water particle (no neighbour) thrown at 5 m/s up a 20 deg plane:
+    the layer's equations make it a point mass with dv/dt = -g grad(Z), so it
+    climbs to v0^2 / (2 g) = 1.274 m and slides back.  Measured: the highest bed
+    elevation under it within 1 % of that, and the energy |v|^2/2 + g Z never
+    above its start by 1e-3 of the kinetic energy.  Without ``numerics.sparse_fill``
+    a lone particle felt no slope: it coasted on uphill (asserted, so the test can
+    fail)."""
+    from parsph.scene_io import scene_from_dict
+    from parsph.simulation import Simulation
+
+    v0, g, slope = 5.0, 9.81, math.tan(math.radians(20.0))
+    lo = [0.0, -0.5][:dim]
+    hi = [0.1, 0.5][:dim]
+    if dim == 2:
+        hi[1] = -0.4  # one particle of the 0.1 m lattice
+
+    def run(fill: bool):
+        sim = Simulation(
+            scene_from_dict(
+                {
+                    "scene": {"name": "drop", "dim": dim, "t_end": 3.0},
+                    "terrain": {
+                        "extent": [[-20.0, 20.0], [-1.0, 1.0]][:dim],
+                        "expr": f"{slope!r}*x",
+                    },
+                    "water": {
+                        "spacing": 0.1,
+                        "regions": [
+                            {
+                                "kind": "box",
+                                "lo": lo,
+                                "hi": hi,
+                                "depth": 0.05,
+                                "velocity": [v0, 0.0][:dim],
+                            }
+                        ],  # fmt: skip
+                    },
+                    "numerics": {"sparse_fill": fill},
+                }
+            )
+        )
+        assert sim.water.n == 1
+        w = sim.water
+        e0 = 0.5 * np.sum(w.v**2) + g * slope * w.x[0, 0]
+        top, rise = -np.inf, 0.0
+        while sim.t < sim.scene.t_end:
+            sim.step(sim.scene.t_end)
+            e = 0.5 * np.sum(w.v**2) + g * slope * w.x[0, 0]
+            rise = max(rise, e - e0)
+            top = max(top, slope * w.x[0, 0])
+        return top, rise / (0.5 * v0**2), w.v[0, 0]
+
+    top, rise, v_end = run(True)
+    z0 = slope * 0.05
+    assert abs((top - z0) - v0**2 / (2 * g)) <= 0.01 * v0**2 / (2 * g)
+    assert rise <= 1e-3
+    assert v_end < 0.0  # sliding back down
+    top_off, _, v_off = run(False)
+    assert v_off == pytest.approx(v0) and top_off - z0 > 1.5 * v0**2 / (2 * g)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured: pushed down the beach at 0.87 m/s^2 (g times the slope is 0.98): "
+    "numerics.sparse_fill takes a sparse particle's surface parallel to its bed, a still "
+    "shoreline's is flat; see CHANGELOG",
+)
+def test_a_sparse_shoreline_at_rest_stays_at_rest():
+    """Still water on a 1:10 beach, its shoreline particle alone beyond a 0.5 m gap
+    with 4 times its volume, so that its kernel just reaches the water behind the
+    gap and its moments fall back to the scalar normalisation: its surface is
+    flat, so it should feel no force (it does without ``numerics.sparse_fill``)."""
+    from parsph.scene_io import scene_from_dict
+    from parsph.simulation import Simulation
+
+    def shore_accel(fill: bool) -> float:
+        sim = Simulation(
+            scene_from_dict(
+                {
+                    "scene": {"name": "beach", "dim": 1, "t_end": 1.0},
+                    "terrain": {"extent": [[-3.0, 3.0]], "expr": "0.1*x"},
+                    "water": {
+                        "spacing": 0.1,
+                        "regions": [{"kind": "box", "lo": [-3.0], "hi": [0.0], "level": 0.0}],
+                    },
+                    "numerics": {"sparse_fill": fill},
+                }
+            )
+        )
+        w = sim.water
+        order = np.argsort(w.x[:, 0])
+        w.take(np.concatenate([order[:-5], order[-1:]]))  # a 0.5 m gap behind the shoreline
+        shore = int(np.argmax(w.x[:, 0]))
+        w.V[shore] *= 4.0  # its kernel (l = 0.52 m) just reaches across the gap
+        return float(sim.rates({"water": (w.x, w.v, w.h)})["water"][0][shore, 0])
+
+    assert abs(shore_accel(False)) <= 1e-12
+    assert abs(shore_accel(True)) <= 1e-12

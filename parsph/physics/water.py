@@ -26,6 +26,9 @@ Discretisation choices (justified in the README, "Numerical method"):
   :math:`\\eta` this is exactly zero for still water over any terrain and any
   particle arrangement (the lake-at-rest property), and exact for a planar
   surface even at a shoreline where the kernel is truncated.
+* Where the moments cannot be inverted (a sparse neighbourhood) the gradient
+  of the layer's base is taken exactly and only the rest is measured
+  (:func:`sparse_fill`), so a lone particle still feels its bed's slope.
 * Monaghan artificial viscosity, active only for approaching pairs:
 
   .. math::
@@ -78,7 +81,8 @@ def correction_tensor(m00, m01, m10, m11, dim):
     M is ill-conditioned for an isolated particle or a line of neighbours at a
     2D front; then :math:`C = I / \\max(\\mathrm{tr} M / d, 1/2)`: a sparse
     neighbourhood is never amplified more than twofold, which keeps isolated
-    particles at a thin edge from being compressed by noise.
+    particles at a thin edge from being compressed by noise.  What the fallback
+    misses of the bed's slope is added back by :func:`sparse_fill`.
     """
     if dim == 1:
         return 1.0 / max(m00, M_MIN), 0.0, 0.0, 0.0
@@ -132,6 +136,12 @@ def water_rates(
       (the soil's water load :math:`r h_w`), with the same weights and correction;
       shape (0, d) and not computed when ``load`` is empty,
 
+    * ``short`` (n_target, d*d, row-major) :math:`I - C_i M_i^T`, the part of a linear
+      field's gradient the correction misses: zero where :math:`M_i` is inverted, and
+      nonzero only where :func:`correction_tensor` falls back to its scalar
+      normalisation (a sparse neighbourhood; 1 for a particle with no neighbour);
+      see :func:`sparse_fill`,
+
     and fills, for the conservative bulk (:func:`bulk_rates`), ``fk`` (one entry per
     neighbour entry) with :math:`W'(r_{ij}, \\bar l_{ij})/r_{ij}` and ``moments``
     (n_target, 4) with the summation :math:`S_i = \\sum_j V_j W(r_{ij}, \\bar l_{ij})`
@@ -148,6 +158,7 @@ def water_rates(
     grad_eta = np.zeros((n_target, dim))
     has_load = len(load) > 0
     grad_load = np.zeros((n_target if has_load else 0, dim))
+    short = np.zeros((n_target, dim * dim))
     for i in nb.prange(n_target):
         m00 = m01 = m10 = m11 = 0.0
         d0 = d1 = e0 = e1 = 0.0
@@ -215,6 +226,15 @@ def water_rates(
                 av0 -= V[j] * pi * gw0
                 av1 -= V[j] * pi * gw1
         c00, c01, c10, c11 = correction_tensor(m00, m01, m10, m11, dim)
+        if dim == 1:
+            if m00 < M_MIN:
+                short[i, 0] = 1.0 - c00 * m00
+        elif not (0.5 * (m00 + m11) > M_MIN and m00 * m11 - m01 * m10 > 0.0625 * (m00 + m11) ** 2):
+            # the scalar fallback of correction_tensor: I - C M^T
+            short[i, 0] = 1.0 - (c00 * m00 + c01 * m01)
+            short[i, 1] = -(c00 * m10 + c01 * m11)
+            short[i, 2] = -(c10 * m00 + c11 * m01)
+            short[i, 3] = 1.0 - (c10 * m10 + c11 * m11)
         grad_eta[i, 0] = c00 * e0 + c01 * e1
         accel[i, 0] = -g * grad_eta[i, 0] + av0
         deficit[i, 0] = d0
@@ -231,7 +251,55 @@ def water_rates(
         moments[i, 1] = p_sum / (dim * s_sum)
         moments[i, 2] = flat
         moments[i, 3] = q_sum
-    return accel, dlnh, deficit, grad_eta, grad_load
+    return accel, dlnh, deficit, grad_eta, grad_load, short
+
+
+def sparse_fill(short: np.ndarray, grad_base: np.ndarray) -> np.ndarray:
+    """What a sparse neighbourhood's surface gradient misses of its base's slope.
+
+    Where the kernel moments :math:`M_i` cannot be inverted (a particle with no
+    neighbour, or a few far inside its kernel: the thin film a wave leaves on a
+    slope), :func:`correction_tensor` falls back to a scalar :math:`C_i` and the
+    corrected gradient :math:`C_i E_i` of a linear field :math:`f` is only
+    :math:`C_i M_i^T \\nabla f`.  Split :math:`\\eta = b + (\\eta - b)` with b the
+    layer's base (the terrain, with the soil under the water; the terrain and the
+    water's load under the soil): the base is known everywhere, so its share is
+    taken exactly and only the rest is measured from the neighbours,
+
+    .. math::
+
+        \\nabla\\eta_i = C_i E_i + (I - C_i M_i^T)\\,\\nabla b(x_i),
+
+    which is the corrected gradient unchanged wherever :math:`M_i` is inverted,
+    exact for a surface parallel to a planar bed at any arrangement of the
+    particles, and :math:`\\nabla b` for a lone particle, whose surface is its
+    base lifted by its own depth.  Without it a lone particle felt no slope at
+    all and a sparse one a fraction :math:`C_i M_i` of it, as small as 0.004 for
+    the film particles of ``lituya``: they coasted up the 40 deg headland at
+    58 m/s, gaining potential energy for nothing (CHANGELOG).
+
+    The fill also acts on a sparse particle at a still shoreline, whose surface
+    is flat, not parallel to its bank: it pushes it down the bank (a known
+    limit, test ``test_a_sparse_shoreline_at_rest_stays_at_rest``, xfail).  On
+    the reservoir example the bank shorelines next to its open ends were
+    squeezed by it from about 70 s.  Two ways of sparing shorelines were
+    measured and left out (CHANGELOG): none on a rising bank, and a share by
+    the climb rate there; both let climbing fronts coast again.
+
+    Parameters
+    ----------
+    short : (n, d*d) array
+        :math:`I - C_i M_i^T` from :func:`water_rates`, rows of the sparse particles.
+    grad_base : (n, d) array
+        :math:`\\nabla b` at those particles.
+
+    Returns
+    -------
+    (n, d) array
+        :math:`(I - C_i M_i^T)\\nabla b(x_i)`, to add to the surface gradient.
+    """
+    d = grad_base.shape[1]
+    return np.einsum("nab,nb->na", short.reshape(-1, d, d), grad_base)
 
 
 @nb.njit(cache=True)
