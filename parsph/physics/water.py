@@ -83,15 +83,17 @@ def correction_tensor(m00, m01, m10, m11, dim):
     neighbourhood is never amplified more than twofold, which keeps isolated
     particles at a thin edge from being compressed by noise.  What the fallback
     misses of the bed's slope is added back by :func:`sparse_fill`.
+
+    Returns the four entries of C and whether M was inverted.
     """
     if dim == 1:
-        return 1.0 / max(m00, M_MIN), 0.0, 0.0, 0.0
+        return 1.0 / max(m00, M_MIN), 0.0, 0.0, 0.0, m00 >= M_MIN
     det = m00 * m11 - m01 * m10
     tr = 0.5 * (m00 + m11)
     if tr > M_MIN and det > 0.25 * tr * tr:
-        return m11 / det, -m01 / det, -m10 / det, m00 / det
+        return m11 / det, -m01 / det, -m10 / det, m00 / det, True
     c = 1.0 / max(tr, M_MIN)
-    return c, 0.0, 0.0, c
+    return c, 0.0, 0.0, c, False
 
 
 @nb.njit(cache=True)
@@ -225,12 +227,10 @@ def water_rates(
                 pi = (-alpha * cb * mu + beta * mu * mu) / (0.5 * (h[i] + h[j]))
                 av0 -= V[j] * pi * gw0
                 av1 -= V[j] * pi * gw1
-        c00, c01, c10, c11 = correction_tensor(m00, m01, m10, m11, dim)
-        if dim == 1:
-            if m00 < M_MIN:
-                short[i, 0] = 1.0 - c00 * m00
-        elif not (0.5 * (m00 + m11) > M_MIN and m00 * m11 - m01 * m10 > 0.0625 * (m00 + m11) ** 2):
-            # the scalar fallback of correction_tensor: I - C M^T
+        c00, c01, c10, c11, inverted = correction_tensor(m00, m01, m10, m11, dim)
+        if not inverted and dim == 1:
+            short[i, 0] = 1.0 - c00 * m00
+        elif not inverted:  # the scalar fallback: I - C M^T
             short[i, 0] = 1.0 - (c00 * m00 + c01 * m01)
             short[i, 1] = -(c00 * m10 + c01 * m11)
             short[i, 2] = -(c10 * m00 + c11 * m01)
