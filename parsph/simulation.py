@@ -600,11 +600,22 @@ class Simulation:
             # quarter) of its layer's seeding spacing (relaxing everywhere thinned a
             # run-up tongue: lituya 455 m -> 250 m, before the soil's buoyancy fix)
             hi = np.maximum(wk.h[:n], self.num.depth_floor)
-            ratio = np.minimum(self.c_lattice * moments[:, 0] / hi, 1.0)
+            ratio = self.c_lattice * moments[:, 0] / hi
             if name == "water":
                 implied = (wk.V[:n] / hi) ** (1.0 / self.dim)
                 width = self.num.water_relax_width * self.scene.water.spacing
                 ratio = np.where(implied < width, ratio, 1.0)
+                # and inside the water (a full kernel: no dry ground in it) a depth
+                # below its summation depth rises to it, both ways as in the bulk: a
+                # shore particle washed into deeper water is a hole in the surface
+                # otherwise (the reservoir example's open ends); at an edge the
+                # summation depth is short by the kernel's dry part, so never there
+                full = moments.copy()
+                full[:, 2] = ratio > 1.0  # full_kernel tests only these
+                water.full_kernel(wk.x, wk.l, deficit, full, wk.start, wk.nbr, n, self.num.l_factor)
+                ratio = np.where(full[:, 2] == 1.0, ratio, np.minimum(ratio, 1.0))
+            else:
+                ratio = np.minimum(ratio, 1.0)
             tau = wk.l[:n] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[:n], axis=1))
             dlnh = dlnh + relax * np.log(ratio) / tau
         self._check_term(name, x, accel, f"{name} momentum (surface gradient, viscosity)")

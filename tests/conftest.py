@@ -34,6 +34,26 @@ def simulate(name: str, **sets):
     return sim, metrics, refs
 
 
+def still_beach(**numerics) -> Simulation:
+    """Still water (level 0) on a 1:10 beach, 1D, spacing 0.1 m on [-3, 0] m, with
+    ``numerics`` overrides; its shoreline particle is the last in x."""
+    from parsph.scene_io import scene_from_dict
+
+    return Simulation(
+        scene_from_dict(
+            {
+                "scene": {"name": "beach", "dim": 1, "t_end": 1.0},
+                "terrain": {"extent": [[-3.0, 3.0]], "expr": "0.1*x"},
+                "water": {
+                    "spacing": 0.1,
+                    "regions": [{"kind": "box", "lo": [-3.0], "hi": [0.0], "level": 0.0}],
+                },
+                "numerics": numerics,
+            }
+        )
+    )
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

@@ -217,3 +217,24 @@ def test_sparse_fill_leaves_a_full_kernel_unchanged():
     assert np.all(short[inner] == 0.0)
     np.testing.assert_allclose(grad[inner, 0], -0.25, rtol=1e-12)
     assert np.array_equal(filled[inner], grad[inner])
+
+
+def test_water_relax_fills_a_hole_inside_but_never_inflates_an_edge():
+    """``numerics.water_relax``: inside the water (a full kernel) a stored depth
+    relaxes to the summation depth both ways, so a particle washed from a shore into
+    deeper water (a hole in the surface, the reservoir example's open ends) fills in;
+    at an edge, where the summation depth is short of its kernel's dry part, it only
+    ever deflates.  The rate is ln(c S / h) / tau, tau = l / (c + |v|)."""
+    from conftest import still_beach
+
+    def dlnh(relax: float, k: int, factor: float) -> float:
+        sim = still_beach(water_relax=relax, water_relax_width=1e9)
+        w = sim.water
+        i = np.argsort(w.x[:, 0])[k]
+        w.h[i] *= factor
+        return float(sim.rates({"water": (w.x, w.v, w.h)})["water"][1][i])
+
+    inside, shore = 15, -1  # x = -1.45 m (0.15 m deep) and the shoreline particle
+    assert dlnh(1.0, inside, 0.5) - dlnh(0.0, inside, 0.5) > 0.0  # a hole fills in
+    assert dlnh(1.0, inside, 2.0) - dlnh(0.0, inside, 2.0) < 0.0  # squeezed: deflates
+    assert dlnh(1.0, shore, 0.5) == dlnh(0.0, shore, 0.5)  # an edge never inflates

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import simulate
+from conftest import simulate, still_beach
 
 
 @pytest.mark.parametrize("dim", [1, 2])
@@ -170,23 +170,9 @@ def test_a_sparse_shoreline_at_rest_stays_at_rest():
     with 4 times its volume, so that its kernel just reaches the water behind the
     gap and its moments fall back to the scalar normalisation: its surface is
     flat, so it should feel no force (it does without ``numerics.sparse_fill``)."""
-    from parsph.scene_io import scene_from_dict
-    from parsph.simulation import Simulation
 
     def shore_accel(fill: bool) -> float:
-        sim = Simulation(
-            scene_from_dict(
-                {
-                    "scene": {"name": "beach", "dim": 1, "t_end": 1.0},
-                    "terrain": {"extent": [[-3.0, 3.0]], "expr": "0.1*x"},
-                    "water": {
-                        "spacing": 0.1,
-                        "regions": [{"kind": "box", "lo": [-3.0], "hi": [0.0], "level": 0.0}],
-                    },
-                    "numerics": {"sparse_fill": fill},
-                }
-            )
-        )
+        sim = still_beach(sparse_fill=fill)
         w = sim.water
         order = np.argsort(w.x[:, 0])
         w.take(np.concatenate([order[:-5], order[-1:]]))  # a 0.5 m gap behind the shoreline
