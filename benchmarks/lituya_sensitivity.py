@@ -81,6 +81,11 @@ ROWS = {
     # the water's depth safeguard everywhere, not only below a quarter of the spacing
     "relax-all": {"numerics.water_relax_width": 1e9},
     "relax-all-curvature": {"numerics.water_relax_width": 1e9, "soil.curvature": "true"},
+    # and the holes filled inside the water, as the reservoir example does
+    "relax-all-fill-holes": {
+        "numerics.water_relax_width": 1e9,
+        "numerics.water_fill_holes": "true",
+    },
     # a particle's depth stops falling at 4 / 32 seeding smoothing lengths
     "stretch4": {"numerics.stretch_cap": 4},
     "stretch32": {"numerics.stretch_cap": 32},

@@ -93,7 +93,7 @@ File layout
     [numerics]              # optional: cfl (0 < cfl <= 1), l_factor, alpha, beta,
     cfl = 0.25              #   depth_floor, dt_max, bulk, soil_relax, water_relax,
                             #   water_relax_width (> 0), stretch_cap, edge_noise,
-                            #   sparse_fill (boolean)
+                            #   sparse_fill, water_fill_holes (booleans)
                             #   (parsph.scene.Numerics)
 
     [output]                # optional: every (>= 0 simulated seconds, at most

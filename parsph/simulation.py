@@ -605,6 +605,7 @@ class Simulation:
                 implied = (wk.V[:n] / hi) ** (1.0 / self.dim)
                 width = self.num.water_relax_width * self.scene.water.spacing
                 ratio = np.where(implied < width, ratio, 1.0)
+            if name == "water" and self.num.water_fill_holes:
                 # and inside the water (a full kernel: no dry ground in it) a depth
                 # below its summation depth rises to it, both ways as in the bulk: a
                 # shore particle washed into deeper water is a hole in the surface

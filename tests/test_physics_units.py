@@ -220,15 +220,18 @@ def test_sparse_fill_leaves_a_full_kernel_unchanged():
 
 
 def test_water_relax_fills_a_hole_inside_but_never_inflates_an_edge():
-    """``numerics.water_relax``: inside the water (a full kernel) a stored depth
-    relaxes to the summation depth both ways, so a particle washed from a shore into
-    deeper water (a hole in the surface, the reservoir example's open ends) fills in;
-    at an edge, where the summation depth is short of its kernel's dry part, it only
-    ever deflates.  The rate is ln(c S / h) / tau, tau = l / (c + |v|)."""
+    """``numerics.water_fill_holes`` (off by default): with ``water_relax``, inside
+    the water (a full kernel) a stored depth relaxes to the summation depth both
+    ways, so a particle washed from a shore into deeper water (a hole in the
+    surface, the reservoir example's open ends) fills in; at an edge, where the
+    summation depth is short of its kernel's dry part, it only ever deflates.  The
+    rate is ln(c S / h) / tau, tau = l / (c + |v|)."""
+    from parsph.scene import Numerics
+
     from conftest import still_beach
 
-    def dlnh(relax: float, k: int, factor: float) -> float:
-        sim = still_beach(water_relax=relax, water_relax_width=1e9)
+    def dlnh(relax: float, k: int, factor: float, fill: bool = True) -> float:
+        sim = still_beach(water_relax=relax, water_relax_width=1e9, water_fill_holes=fill)
         w = sim.water
         i = np.argsort(w.x[:, 0])[k]
         w.h[i] *= factor
@@ -238,3 +241,5 @@ def test_water_relax_fills_a_hole_inside_but_never_inflates_an_edge():
     assert dlnh(1.0, inside, 0.5) - dlnh(0.0, inside, 0.5) > 0.0  # a hole fills in
     assert dlnh(1.0, inside, 2.0) - dlnh(0.0, inside, 2.0) < 0.0  # squeezed: deflates
     assert dlnh(1.0, shore, 0.5) == dlnh(0.0, shore, 0.5)  # an edge never inflates
+    assert dlnh(1.0, inside, 0.5, False) == dlnh(0.0, inside, 0.5, False)  # off: never up
+    assert Numerics().water_fill_holes is False
