@@ -66,17 +66,17 @@ ROWS = {
         "params.soil_spacing": 1,
         "params.water_spacing": 2,
     },
-    # the soil turned onto the bed where its slope changes (inelastic at the headland toe)
-    "follow-bed": {"soil.follow_bed": "true"},
-    "follow-bed-half": {
-        "soil.follow_bed": "true",
-        "params.soil_spacing": 4,
-        "params.water_spacing": 8,
-    },
-    "follow-bed-double": {
-        "soil.follow_bed": "true",
-        "params.soil_spacing": 1,
-        "params.water_spacing": 2,
+    # the scene's three soundness settings, each switched off, and all three (the
+    # defaults before 2026-12-22): the soil turned onto the bed where its slope changes
+    # (inelastic at the headland toe), the water's depth kept to its summation depth
+    # inside the water, a particle's depth stopping falling at 4 seeding lengths
+    "no-follow-bed": {"soil.follow_bed": "false"},
+    "no-relax-inside": {"numerics.water_relax_inside": "false"},
+    "no-stretch-cap": {"numerics.stretch_cap": 0},
+    "previous": {
+        "soil.follow_bed": "false",
+        "numerics.water_relax_inside": "false",
+        "numerics.stretch_cap": 0,
     },
     # the water's depth safeguard everywhere, not only below a quarter of the spacing
     "relax-all": {"numerics.water_relax_width": 1e9},
@@ -86,9 +86,9 @@ ROWS = {
         "numerics.water_relax_width": 1e9,
         "numerics.water_fill_holes": "true",
     },
-    # a particle's depth stops falling at 4 / 32 seeding smoothing lengths
-    "stretch4": {"numerics.stretch_cap": 4},
-    "stretch32": {"numerics.stretch_cap": 32},
+    # a particle's depth stops falling at 2 / 8 seeding smoothing lengths (default 4)
+    "stretch2": {"numerics.stretch_cap": 2},
+    "stretch8": {"numerics.stretch_cap": 8},
 }
 
 

@@ -188,6 +188,7 @@ class Numerics:
     water_relax: float = 0.0
     water_relax_width: float = 0.25  # water_relax acts where V/h < this many seeding spacings
     water_fill_holes: bool = False  # water_relax also raises depths inside a full kernel
+    water_relax_inside: bool = False  # water_relax also lowers depths inside a full kernel
     stretch_cap: float = 0.0  # > 0: a depth stops falling at l = this many seeding l (0: off)
     sparse_fill: bool = True  # a sparse kernel takes its base's slope exactly (water.sparse_fill)
     edge_noise: float | None = None  # None: EDGE_NOISE[dim] (see for_dim)

@@ -93,7 +93,8 @@ File layout
     [numerics]              # optional: cfl (0 < cfl <= 1), l_factor, alpha, beta,
     cfl = 0.25              #   depth_floor, dt_max, bulk, soil_relax, water_relax,
                             #   water_relax_width (> 0), stretch_cap, edge_noise,
-                            #   sparse_fill, water_fill_holes (booleans)
+                            #   sparse_fill, water_fill_holes, water_relax_inside
+                            #   (booleans)
                             #   (parsph.scene.Numerics)
 
     [output]                # optional: every (>= 0 simulated seconds, at most

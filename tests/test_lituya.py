@@ -55,6 +55,69 @@ def test_generation_phase_is_stable_and_conservative_at_half_resolution():
     assert m["max_wave_height_m"] > 200.0
 
 
+def backwash(t_end: float, **numerics) -> tuple[float, float]:
+    """Water alone in ``lituya``'s basin, its headland replaced by a wall at 1350 m: a
+    hump 150 m high over x = 900 m runs up the 45 deg slide slope and its backwash
+    plunges into the 122 m deep water at the slope's foot (near 32 s).  Returns the
+    largest rise of the energy sum rho V (v^2/2 + g z_c) above its running minimum,
+    each step, and the energy released (E(0) - E_min), both J per metre."""
+    from parsph.scene_io import scene_from_dict
+    from parsph.scenes import particle_energies
+
+    bed = "max(-x, -122.0)"
+    sim = Simulation(
+        scene_from_dict(
+            {
+                "scene": {"name": "backwash", "dim": 1, "t_end": t_end},
+                "terrain": {"extent": [[-313.77, 1350.0]], "expr": bed},
+                "water": {
+                    "spacing": 4.0,
+                    "regions": [
+                        {
+                            "kind": "box",
+                            "lo": [0.0],
+                            "hi": [1350.0],
+                            "depth": f"max(0.0, 150*exp(-((x-900)/120)**2) - {bed})",
+                        }
+                    ],
+                },
+                "walls": [{"points": [[-313.77]]}, {"points": [[1350.0]]}],
+                "numerics": {"beta": 2.0, "water_relax": 1.0, **numerics},
+            }
+        )
+    )
+    e0 = e_min = float(particle_energies(sim, "water")[0].sum())
+    rise = 0.0
+    while sim.t < t_end:
+        sim.step(t_end)
+        e = float(particle_energies(sim, "water")[0].sum())
+        e_min = min(e_min, e)
+        rise = max(rise, e - e_min)
+    return rise, e0 - e_min
+
+
+def test_a_backwash_gains_no_energy_with_its_depths_kept_to_its_spacing():
+    """With ``numerics.water_relax_inside`` and ``stretch_cap = 4`` (``lituya``'s
+    settings) the energy never rises above its running minimum by more than 1e-3 of
+    the energy released through the first backwash (40 s; measured 4.0e-4 at 31.9 s).
+    Over 120 s it reaches 1.3e-3 (at 51 s, the reflected waves; CHANGELOG)."""
+    rise, released = backwash(40.0, water_relax_inside=True, stretch_cap=4.0)
+    assert released > 0.0
+    assert rise <= 1e-3 * released
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="without them the backwash at the slope's foot compresses its continuity "
+    "depths to twice their summation depths, the free-edge term pushes on those "
+    "thinned kernels, and the energy rises by 2.07 times the energy released by 40 s "
+    "(CHANGELOG)",
+)
+def test_a_backwash_gains_energy_with_the_generic_safeguards_only():
+    rise, released = backwash(40.0)
+    assert rise <= 1e-3 * released
+
+
 @pytest.fixture(scope="module")
 def default_run():
     """``lituya`` at the default resolution to 40 s after impact (34 s on the CI
@@ -65,13 +128,16 @@ def default_run():
 
 @pytest.mark.slow
 def test_whole_run_at_half_resolution_is_stable_and_comes_to_rest():
-    """240 s (the basin back near rest): finite, positive depths, exact volumes."""
+    """240 s (the basin back near rest): finite, positive depths, exact volumes, the
+    energy never more than 1e-3 of the energy released above its running minimum
+    (measured 6.9e-5; kinetic energy at the end 0.69 % of its maximum)."""
     sim, m, _ = simulate("lituya", **HALF)
     for lay in sim.layers.values():
         assert np.isfinite(lay.x).all() and np.isfinite(lay.v).all()
         assert (lay.h > 0).all()
     assert m["mass_rel_change"]["water"] <= 1e-12 and m["mass_rel_change"]["soil"] <= 1e-12
     assert m["kinetic_energy_end_rel"] < 0.05
+    assert m["energy_growth_rel"] <= 1e-3
 
 
 @pytest.mark.slow
@@ -83,13 +149,9 @@ def test_impact_velocity_within_15_percent_of_the_experiment(default_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured 282 m (-46 %) against 524 m (Fritz 2001) since the soil feels the "
-    "water's full buoyancy on slopes (455 m before, with the soil under water driven too "
-    "hard); see CHANGELOG 'Known gaps'",
-)
 def test_runup_within_15_percent_of_the_experiment(default_run):
+    """Measured 488 m (-6.9 %) with the scene's ``soil.follow_bed``; 226 m (-57 %)
+    without it, 282 m without the three energy settings (the sensitivity table)."""
     m = default_run
     assert abs(m["runup_m"] - 524.0) <= 0.15 * 524.0
 
@@ -97,7 +159,7 @@ def test_runup_within_15_percent_of_the_experiment(default_run):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 175.5 m at x = 885 m (+15.5 %) against 152 m (seed Table 2); "
+    reason="measured 177.2 m at x = 885 m (+16.6 %) against 152 m (seed Table 2); "
     "see CHANGELOG 'Known gaps'",
 )
 def test_wave_height_at_885m_within_15_percent(default_run):
@@ -106,12 +168,10 @@ def test_wave_height_at_885m_within_15_percent(default_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the total energy rises by 0.93 % of the energy released (from 10 s: the "
-    "soil climbing the headland toe); see CHANGELOG 'Known gaps'",
-)
 def test_energy_never_grows(default_run):
+    """Never above its running minimum by more than 1e-3 of the energy released:
+    measured 9.1e-5 over the 40 s (0.93 % without the scene's three energy settings,
+    the soil gaining kinetic energy where it climbs the headland toe)."""
     m = default_run
     assert m["energy_growth_rel"] <= 1e-3
 
@@ -120,7 +180,8 @@ def test_energy_never_grows(default_run):
 def test_cases_a_and_b_gauges_agree_within_5_percent():
     """Seed Figs. 9 and 11: the absorbing end (A) against a 12 km flat floor (B), gauge at
     885 m, compared up to the end of the run, before any reflection from B's wall
-    (measured: 1.24 % of the peak over the 60 s run)."""
+    (measured 3.62 % of the peak over the 60 s run, 1.24 % before the scene's three
+    energy settings: A's surface falls 10 m below B's after 27 s)."""
     import sys
     from pathlib import Path
 

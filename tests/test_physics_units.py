@@ -243,3 +243,26 @@ def test_water_relax_fills_a_hole_inside_but_never_inflates_an_edge():
     assert dlnh(1.0, shore, 0.5) == dlnh(0.0, shore, 0.5)  # an edge never inflates
     assert dlnh(1.0, inside, 0.5, False) == dlnh(0.0, inside, 0.5, False)  # off: never up
     assert Numerics().water_fill_holes is False
+
+
+def test_water_relax_inside_deflates_a_wide_column_inside_but_not_at_an_edge():
+    """``numerics.water_relax_inside`` (off by default; ``lituya`` sets it): inside
+    the water (a full kernel) a stored depth above the summation depth falls to it
+    whatever the particle's column V/h; without it ``water_relax`` acts only on
+    columns narrower than ``water_relax_width`` seeding spacings (0.25).  A depth
+    doubled leaves a column of half a spacing.  At an edge the width gate still
+    decides, and the option never inflates."""
+    from conftest import still_beach
+
+    def dlnh(relax: float, k: int, factor: float, inside: bool = True) -> float:
+        sim = still_beach(water_relax=relax, water_relax_inside=inside)
+        w = sim.water
+        i = np.argsort(w.x[:, 0])[k]
+        w.h[i] *= factor
+        return float(sim.rates({"water": (w.x, w.v, w.h)})["water"][1][i])
+
+    inside, shore = 15, -1
+    assert dlnh(1.0, inside, 2.0) - dlnh(0.0, inside, 2.0) < 0.0  # wide, inside: deflates
+    assert dlnh(1.0, inside, 2.0, False) == dlnh(0.0, inside, 2.0, False)  # off: the gate
+    assert dlnh(1.0, shore, 2.0) == dlnh(0.0, shore, 2.0)  # an edge: the gate
+    assert dlnh(1.0, inside, 0.5) == dlnh(0.0, inside, 0.5)  # never inflates

@@ -305,14 +305,16 @@ def test_bouchut_lake_table_1():
 @pytest.mark.xfail(
     strict=True,
     reason="measured: 0.4310 m (-1.8 %) with numerics.sparse_fill (0.4353 m, -0.84 %, "
-    "without it); see CHANGELOG",
+    "without it), 0.4305 m at 0.00125 m: with the fill the wave converges near 0.430 m; "
+    "see CHANGELOG",
 )
 def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
     """Table 1's wave height, 0.439 m within 1 %, at a water spacing of 0.0025 m (soil at
     the seed's 0.0033 m).  At 0.02 / 0.01 / 0.005 / 0.0025 / 0.00125 m the crest at
     3 s was 0.4271 / 0.4308 / 0.4331 / 0.4353 / 0.4367 m before ``numerics.sparse_fill``
     (README validation table); with it 0.4262 m at 0.02 m and 0.4310 m at 0.0025 m
-    (2026-12-22; 0.4366 m was quoted for it by mistake on 2026-12-21): the seed's water
+    (2026-12-22; 0.4366 m was quoted for it by mistake on 2026-12-21) and 0.4305 m at
+    0.00125 m (583 s; 0.4275 m with the soil at 0.00165 m too): the seed's water
     spacing, 0.02 m, is too coarse for the wave, while the runout does not move with the
     water (4.52-4.53 m at every spacing before the fill; the test above)."""
     _, m, _ = simulate("bouchut-lake", **{"params.water_spacing": 0.0025, "params.t_end": 3.0})

@@ -40,7 +40,17 @@ Geometry (Fritz 2001; Fritz, Hager & Minor 2001, Science of Tsunami Hazards
   shows what other values do);
 * numerics for a Froude-3 impact (README, "Numerical method"): Monaghan's
   quadratic viscosity beta = 2, and the soil and water depth safeguards
-  ``soil_relax`` / ``water_relax`` = 1.
+  ``soil_relax`` / ``water_relax`` = 1;
+* three settings that keep the energy from rising (README, "Lituya Bay"):
+  ``soil.follow_bed`` (the slide turned onto the bed where its slope changes, a
+  perfectly inelastic impact at the headland toe, instead of gaining 70 % of its
+  kinetic energy there), ``numerics.water_relax_inside`` (a water depth above its
+  summation depth relaxes to it inside the water: the backwash at the foot of a
+  steep slope no longer compresses its continuity depths away from the
+  particles' spacing) and ``numerics.stretch_cap`` = 4 (a film particle's
+  smoothing length grows to at most 4 seeding lengths).  Chosen because the
+  energy must not rise, not for the five numbers (the sensitivity table
+  switches each off).
 
 All boundaries are walls.  Times in the metrics are measured from the impact
 (the moment the slide front reaches x = 0).
@@ -173,6 +183,7 @@ class Lituya(BuiltinScene):
                 "spacing": p["soil_spacing"],
                 "density": p["density"],
                 "drag": p["drag"],
+                "follow_bed": True,
                 "rheology": {"law": "coulomb", "delta": p["delta"]},
                 "regions": [
                     {"kind": "box", "lo": [lo], "hi": [front], "depth": hv, "velocity": [speed]}
@@ -184,7 +195,13 @@ class Lituya(BuiltinScene):
             },
             "walls": [{"points": [[x_left]]}, {"points": [[x_right]]}],
             "gauges": [{"name": "x885", "position": [885.0]}],
-            "numerics": {"beta": 2.0, "soil_relax": 1.0, "water_relax": 1.0},
+            "numerics": {
+                "beta": 2.0,
+                "soil_relax": 1.0,
+                "water_relax": 1.0,
+                "water_relax_inside": True,
+                "stretch_cap": 4.0,
+            },
             "params": dict(p),
         }
         for k, v in extra:
