@@ -45,6 +45,7 @@ LAYERS = ("water", "soil")
 SPREAD_CAP = 4.0  # an isolated particle spreads to at most this many seeding smoothing lengths
 NO_LOAD = np.empty(0)  # water_rates: no second field to differentiate
 BASE_STEP = 1e-3  # the base's slope for water.sparse_fill: central difference over this x spacing
+LOAD_RAMP = 0.5  # the water's load on the soil fades where its Shepard sum falls below this
 
 
 def _vhv(hess: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -454,11 +455,23 @@ class Simulation:
         return coupling.summation_depth(points, ws.x, ws.V, ws.l, start, nbr)
 
     def water_surface_at(self, points: np.ndarray, ww: Work):
-        """Shepard free surface of the water at ``points`` and whether water reaches them."""
+        r"""Shepard free surface of the water at ``points`` and how far the water covers them.
+
+        The surface is :math:`\eta = \sum_j A_j \eta_j W_j / S`, with
+        :math:`S = \sum_j A_j W_j` and :math:`A_j = V_j/h_j`; the cover is
+        :math:`\min(1, S / L)`, L = ``LOAD_RAMP`` = 1/2: 1 inside the water and at
+        its edge particles (S is about 1 inside and 1/2 at a front), falling to 0
+        over the outer part of the edge particles' kernels.  The soil's load
+        :math:`r h_w` is weighted by it, so it fades to nothing at the water's edge:
+        with a cover of 1 wherever any kernel reaches, a soil particle at a kernel's
+        rim over dry ground saw its base jump by r times the water's depth (33 m
+        within 1 m on ``lituya``'s headland, one particle kicked from 42 to 151 m/s
+        in one step; CHANGELOG).
+        """
         points = np.ascontiguousarray(points, dtype=np.float64)
         start, nbr = self._scatter(points, ww)
         eta, den = coupling.shepard(points, ww.x, ww.V / ww.h, ww.l, ww.eta, start, nbr)
-        return eta, den > 0.0
+        return eta, np.minimum(den / LOAD_RAMP, 1.0)
 
     # ------------------------------------------------------------------ rates
     def rates(self, state: dict) -> dict:
@@ -503,8 +516,8 @@ class Simulation:
             n = ws.n_owned
             z = self.own_elevation(ws)
             if ww is not None:
-                eta_w, wet = self.water_surface_at(ws.x[:n], ww)
-                hw = ws.spread(np.where(wet, np.maximum(eta_w - z[:n] - ws.h[:n], 0.0), 0.0))
+                eta_w, cover = self.water_surface_at(ws.x[:n], ww)
+                hw = ws.spread(cover * np.maximum(eta_w - z[:n] - ws.h[:n], 0.0))
             else:
                 hw = np.zeros(len(ws.x))
             ws.eta = z + ws.h + self.r * hw
@@ -514,8 +527,8 @@ class Simulation:
                 zp = self.elevation_clamped(p)
                 if ww is None:
                     return zp
-                e, wet_p = self.water_surface_at(p, ww)
-                return zp + self.r * np.where(wet_p, np.maximum(e - zp, 0.0), 0.0)
+                e, cover_p = self.water_surface_at(p, ww)
+                return zp + self.r * cover_p * np.maximum(e - zp, 0.0)
 
             gz = self.bed_gradient(ws.x[:n])
             k2 = _cos2(gz)

@@ -155,8 +155,31 @@ def test_soil_sees_water_and_water_sees_soil():
     assert np.all(sim.water.h[over] < 0.6 - 0.1 * sim.water.x[over, 0] - 0.04)
     ws = sim.sources("water", sim.water.x, sim.water.v, sim.water.h)
     ws.eta = top[ws.src]
-    eta, wet = sim.water_surface_at(sim.soil.x, ws)
-    assert wet.all() and np.allclose(eta, 0.6, atol=1e-12)
+    eta, cover = sim.water_surface_at(sim.soil.x, ws)
+    assert (cover == 1.0).all() and np.allclose(eta, 0.6, atol=1e-12)
+
+
+def test_the_waters_load_on_the_soil_fades_continuously_at_the_waters_edge():
+    """The soil's base takes the water's load r h_w weighted by the water's cover
+    min(1, S / 0.5), S the Shepard weight sum: 1 inside the water, falling
+    continuously to 0 across the rim of the edge particle's kernel over dry ground.
+    With a cover of 1 wherever any kernel reached, the base jumped there by r times
+    the water's depth and kicked a soil particle of ``lituya`` from 42 to 151 m/s in
+    one step (CHANGELOG)."""
+    from conftest import still_beach
+
+    sim = still_beach()
+    w = sim.water
+    ws = sim.sources("water", w.x, w.v, w.h)
+    ws.eta = sim.surface("water")[ws.src]
+    inside = np.sort(w.x[:, 0])[:-3, None]
+    assert (sim.water_surface_at(inside, ws)[1] == 1.0).all()
+    edge = w.x[np.argmax(w.x[:, 0]), 0]
+    rim = edge + 2.0 * float(sim.smoothing_length(w.V, w.h).max())
+    xs = np.linspace(edge, rim + 0.01, 20001)[:, None]
+    cover = sim.water_surface_at(xs, ws)[1]
+    assert cover[-1] == 0.0 and cover.max() == 1.0
+    assert np.abs(np.diff(cover)).max() < 1e-3  # no jump: continuous to 0
 
 
 def test_two_layer_speeds_are_complex_exactly_in_the_kelvin_helmholtz_band():
