@@ -130,7 +130,7 @@ def default_run():
 def test_whole_run_at_half_resolution_is_stable_and_comes_to_rest():
     """240 s (the basin back near rest): finite, positive depths, exact volumes, the
     energy never more than 1e-3 of the energy released above its running minimum
-    (measured 6.9e-5; kinetic energy at the end 0.69 % of its maximum)."""
+    (measured 3.6e-5; kinetic energy at the end 0.68 % of its maximum)."""
     sim, m, _ = simulate("lituya", **HALF)
     for lay in sim.layers.values():
         assert np.isfinite(lay.x).all() and np.isfinite(lay.v).all()
@@ -150,8 +150,8 @@ def test_impact_velocity_within_15_percent_of_the_experiment(default_run):
 
 @pytest.mark.slow
 def test_runup_within_15_percent_of_the_experiment(default_run):
-    """Measured 488 m (-6.9 %) with the scene's ``soil.follow_bed``; 226 m (-57 %)
-    without it, 282 m without the three energy settings (the sensitivity table)."""
+    """Measured 493 m (-5.9 %) with the scene's ``soil.follow_bed``; 229 m (-56 %)
+    without it, 272 m without the three energy settings (the sensitivity table)."""
     m = default_run
     assert abs(m["runup_m"] - 524.0) <= 0.15 * 524.0
 
@@ -159,7 +159,7 @@ def test_runup_within_15_percent_of_the_experiment(default_run):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 177.2 m at x = 885 m (+16.6 %) against 152 m (seed Table 2); "
+    reason="measured 178.9 m at x = 885 m (+17.7 %) against 152 m (seed Table 2); "
     "see CHANGELOG 'Known gaps'",
 )
 def test_wave_height_at_885m_within_15_percent(default_run):
@@ -170,7 +170,7 @@ def test_wave_height_at_885m_within_15_percent(default_run):
 @pytest.mark.slow
 def test_energy_never_grows(default_run):
     """Never above its running minimum by more than 1e-3 of the energy released:
-    measured 9.1e-5 over the 40 s (0.93 % without the scene's three energy settings,
+    measured 0 over the 40 s (0.93 % without the scene's three energy settings,
     the soil gaining kinetic energy where it climbs the headland toe)."""
     m = default_run
     assert m["energy_growth_rel"] <= 1e-3
@@ -180,8 +180,8 @@ def test_energy_never_grows(default_run):
 def test_cases_a_and_b_gauges_agree_within_5_percent():
     """Seed Figs. 9 and 11: the absorbing end (A) against a 12 km flat floor (B), gauge at
     885 m, compared up to the end of the run, before any reflection from B's wall
-    (measured 3.62 % of the peak over the 60 s run, 1.24 % before the scene's three
-    energy settings: A's surface falls 10 m below B's after 27 s)."""
+    (measured 3.75 % of the peak over the 60 s run, 1.24 % before the scene's three
+    energy settings: A's surface falls up to 19 m below B's after 27 s, at 32 s)."""
     import sys
     from pathlib import Path
 
