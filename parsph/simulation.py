@@ -619,37 +619,31 @@ class Simulation:
                 implied = (wk.V[:n] / hi) ** (1.0 / self.dim)
                 width = self.num.water_relax_width * self.scene.water.spacing
                 squeezed = implied < width
-                ratio = np.where(squeezed, raw, 1.0)
-                up = down = None
+                # a depth above its summation depth falls to it where the particle is
+                # squeezed; inside the water (a full kernel: no dry ground in it) the
+                # summation depth is the depth, as in the bulk, and two options act
+                # there.  water_fill_holes: a squeezed depth below it rises to it (a
+                # shore particle washed into deeper water is a hole in the surface
+                # otherwise: the reservoir example's open ends).  water_relax_inside: a
+                # depth above it falls to it however wide the particle (a bore at the
+                # foot of a steep bank compresses the continuity depth away from the
+                # particles' spacing: the energy gain of lituya's whole runs).  At an
+                # edge the summation depth is short by the kernel's dry part, so
+                # neither acts there
+                rise = squeezed & (raw > 1.0) & self.num.water_fill_holes
+                fall = ~squeezed & (raw < 1.0) & self.num.water_relax_inside
                 if self.num.water_fill_holes or self.num.water_relax_inside:
-                    # inside the water (a full kernel: no dry ground in it) the summation
-                    # depth is the depth, as in the bulk.  water_fill_holes: a depth below
-                    # it rises to it (a shore particle washed into deeper water is a hole
-                    # in the surface otherwise: the reservoir example's open ends).
-                    # water_relax_inside: a depth above it falls to it however wide the
-                    # particle (a bore at the foot of a steep bank compresses the
-                    # continuity depth away from the particles' spacing: the energy
-                    # gain of lituya's whole runs).  At an edge the summation depth is
-                    # short by the kernel's dry part, so neither acts there
-                    cand = np.zeros(n, dtype=bool)
-                    if self.num.water_fill_holes:
-                        cand |= ratio > 1.0
-                    if self.num.water_relax_inside:
-                        cand |= ~squeezed & (raw < 1.0)
                     full = moments.copy()
-                    full[:, 2] = cand  # full_kernel tests only these
+                    full[:, 2] = rise | fall  # full_kernel tests only these
                     water.full_kernel(
                         wk.x, wk.l, deficit, full, wk.start, wk.nbr, n, self.num.l_factor
                     )
                     inside = full[:, 2] == 1.0
-                    if self.num.water_fill_holes:
-                        up = inside & (ratio > 1.0)
-                    if self.num.water_relax_inside:
-                        down = inside & ~squeezed & (raw < 1.0)
-                capped = np.minimum(ratio, 1.0)
-                ratio = capped if up is None else np.where(up, ratio, capped)
-                if down is not None:
-                    ratio = np.where(down, raw, ratio)
+                    rise &= inside
+                    fall &= inside
+                # (a NaN passes where squeezed, for _check_term to report)
+                follow = (squeezed & ~(raw > 1.0)) | rise | fall
+                ratio = np.where(follow, raw, 1.0)
             else:
                 ratio = np.minimum(ratio, 1.0)
             tau = wk.l[:n] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[:n], axis=1))
