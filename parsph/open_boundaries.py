@@ -489,6 +489,9 @@ class OpenBoundaries:
     elevation : callable, terrain elevation at (n, dim) positions
     g : gravity
     spacing, l_factor, depth_floor : the layer's particle spacing and numerics
+    absorbing : False for a layer without a still-water state (the soil): every line
+        is an outflow, whose buffer keeps the star state, so the layer flows on
+        across the line as if the domain went on instead of ending in a free front
     """
 
     def __init__(
@@ -502,12 +505,15 @@ class OpenBoundaries:
         spacing: float,
         l_factor: float,
         depth_floor: float = 1e-6,
+        absorbing: bool = True,
     ):
         self.dim = dim
         self.elevation = elevation
         self.g = g
         self.depth_floor = depth_floor
         self.lines = [OpenLine(s, dim, extent, k) for k, s in enumerate(lines)]
+        for ln in self.lines if not absorbing else ():
+            ln.absorbing = False
         self.inflows = [
             InflowLine(s, dim, extent, k, spacing, l_factor) for k, s in enumerate(inflows)
         ]

@@ -219,7 +219,8 @@ class Simulation:
     # ------------------------------------------------------------------ assembly
     def _open_boundaries(self, scene: Scene, base_dir) -> dict[str, OpenBoundaries]:
         """Open lines and inflows per layer: the water's absorb (or let out) and feed;
-        the soil's let particles out (removal only, its edge stays a free front)."""
+        the soil's let it out (outflow: its buffer keeps the star state, so the soil
+        flows on across the line instead of ending there in a free front)."""
         if not (scene.open or scene.inflow):
             return {}
         check_ranks(scene, self.seam.size)
@@ -233,7 +234,7 @@ class Simulation:
         if self.soil is not None and scene.open:
             out["soil"] = OpenBoundaries(
                 scene.open, (), *args, scene.soil.spacing, self.num.l_factor,
-                self.num.depth_floor,
+                self.num.depth_floor, absorbing=False,
             )  # fmt: skip
         return out
 
@@ -241,7 +242,7 @@ class Simulation:
         ops = []
         walls = len(self.walls) > 0
         for name in self.layers:
-            ops += ["water.open.ghosts"] if name == "water" and "water" in self.open else []
+            ops += [f"{name}.open.ghosts"] if name in self.open else []
             ops += [f"{name}.walls.ghosts"] if walls else []
             ops.append(f"{name}.neighbours")
         if self.coupled:
@@ -391,7 +392,7 @@ class Simulation:
         layer's reach) of this rank's region, and the boundary ghosts of both, binned.
 
         ``reach``: :meth:`reach` of these depths, if known.  With ``open_ghosts``, the
-        water's images across open lines and its inflow buffers
+        layer's buffers across open lines and the water's inflow buffers
         (:mod:`parsph.open_boundaries`; their surface is prescribed in
         ``fixed``/``eta_fixed``; ``under`` is the soil's :class:`Work`, part of the
         water's bed).  Wall images of everything come last.
@@ -405,7 +406,7 @@ class Simulation:
         allf = {k: halo.extend(a) for k, a in own.items()}  # owned, then remote ghosts
         n_local = lay.n + halo.n_remote
         allf["src"] = np.arange(n_local, dtype=np.int64)
-        open_ = self.open.get(name) if (open_ghosts and name == "water") else None
+        open_ = self.open.get(name) if open_ghosts else None
         if open_ is not None:
             bed = self.elevation(x)
             if under is not None:
@@ -486,7 +487,7 @@ class Simulation:
         width = sum(reach.values())
         wk = {}
         if self.soil is not None:  # the soil first: it is part of the water's bed
-            wk["soil"] = self.sources("soil", *state["soil"], width, reach["soil"])
+            wk["soil"] = self.sources("soil", *state["soil"], width, reach["soil"], True)
         if self.water is not None:
             wk["water"] = self.sources(
                 "water", *state["water"], width, reach["water"], True, wk.get("soil")
@@ -520,6 +521,15 @@ class Simulation:
                 hw = ws.spread(cover * np.maximum(eta_w - z[:n] - ws.h[:n], 0.0))
             else:
                 hw = np.zeros(len(ws.x))
+            if ws.fixed is not None:
+                # the soil's open-line buffers copy no particle: their terrain and the
+                # water's load over them are taken where they are
+                fx = np.flatnonzero(ws.fixed)
+                z = z.copy()
+                z[fx] = self.elevation(ws.x[fx])
+                if ww is not None and len(fx):
+                    e, cover_b = self.water_surface_at(ws.x[fx], ww)
+                    hw[fx] = cover_b * np.maximum(e - ws.eta_fixed[fx], 0.0)
             ws.eta = z + ws.h + self.r * hw
             self._submerged = hw[:n] > self.num.depth_floor
 
@@ -559,6 +569,7 @@ class Simulation:
         n = wk.n_owned
         moments = np.empty((n, 4))
         fk = np.empty(len(wk.nbr))
+        load_given = load
         if load is None or not bool(np.any(np.asarray(cos2) < 1.0)):
             # no water above, or a flat bed under every particle: kappa = 1, the load's
             # gradient is part of grad(eta) and nothing is added
@@ -661,6 +672,10 @@ class Simulation:
             ob = self.open[name]
             act = np.flatnonzero(ob.active[:n])
             drop[act] = wk.eta[act] - ob.eta_b[act]
+            if load_given is not None:
+                # the soil's surface carries the water's load r h_w, its buffers' star
+                # state is its bare surface Z + h: the load at the line is its own
+                drop[act] -= load_given[act]
             dlnh[act] += np.sum((ob.v_b[act] - wk.v[act]) * deficit[act], axis=1)
         if name == "soil":
             k2 = np.asarray(cos2)[:, None]

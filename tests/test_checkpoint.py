@@ -39,6 +39,7 @@ from parsph.io.checkpoint import (
 from parsph.neighbours import build_cells, neighbour_list
 from parsph.parallel import SerialSeam
 from parsph.run import CheckpointPolicy, resolve, resolve_checkpoint, run
+from parsph.scene_io import scene_to_toml
 from parsph.stopping import StopRequest, WallClock, parse_walltime
 
 REPO = Path(__file__).resolve().parents[1]
@@ -342,6 +343,26 @@ def test_restart_equivalence_open_boundary(tmp_path):
     full = _run(PULSE, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=150, keep=0))
     assert full["metrics"]["volume_out"] > 0.2  # the pulse's excess volume has left
     again = _restart(_after_outflow(tmp_path / "full"), tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+
+
+def test_restart_equivalence_soil_leaving_an_open_line(tmp_path):
+    """1 -> 1 rank, a soil layer flowing out across an open line (its outflow buffers
+    are rebuilt from the state): restarted after soil particles left, the run and the
+    soil's volume budget continue bitwise."""
+    from test_open_boundaries import _sliding_layer_cut_by_an_open_line
+
+    scene_file = tmp_path / "cut_layer.toml"
+    scene_file.write_text(scene_to_toml(_sliding_layer_cut_by_an_open_line().scene))
+    case = (str(scene_file), {"scene.t_end": "1.5"})
+    full = _run(case, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=40, keep=0))
+    assert abs(full["metrics"]["mass_rel_change"]["soil"]) <= 1e-12
+    ck = next(
+        p
+        for p in list_checkpoints(tmp_path / "full")
+        if len(read_checkpoint(p).simulation["open_soil"]["removed"])
+    )
+    again = _restart(ck, tmp_path / "again")
     assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
 
 

@@ -392,6 +392,50 @@ def test_soil_leaves_through_an_open_line():
     assert abs(sim.volume("soil") + out - v0) <= 1e-12 * v0
 
 
+def _sliding_layer_cut_by_an_open_line() -> Simulation:
+    """sliding-layer (30 deg, Coulomb 28 deg: 0.38 m/s^2, subcritical for 2.6 s) with
+    its terrain and layer cut at x = 15 m by an open line: a layer that goes on."""
+    from parsph.scene_io import scene_from_dict
+    from parsph.scenes import registry
+
+    b = registry()["sliding-layer"]
+    d = b.scene_dict(b.params({"t_end": 2.0, "spacing": 0.05, "delta": 28.0}))
+    d["terrain"]["extent"] = [[0.0, 15.0]]
+    d["soil"]["regions"][0]["hi"] = [15.0]
+    d["open"] = [{"points": [[15.0]], "level": -100.0}]  # far below: no water, soil only
+    return Simulation(scene_from_dict(d))
+
+
+def test_a_soil_layer_flows_on_across_an_open_line():
+    """A uniform Coulomb layer accelerating down a slope (exact: uniform depth, speed
+    a t along the slope) cut by an open line keeps close to the exact solution up to
+    the line: the soil's outflow buffers keep its star state.  Measured over the last
+    eight particles (0.4 m) at 0.5 / 1 / 1.5 / 2 s: depth within 2.5 / 1.5 / 3.8 /
+    6.4 % of the layer's, speed within 12 / 5 / 6 / 7 % of the exact.  With removal
+    alone (before) the edge at the line was a free front: depth off by 45-57 %,
+    speed by 72-386 %."""
+    sim = _sliding_layer_cut_by_an_open_line()
+    assert "soil.open.ghosts" in sim.operators
+    h0 = float(np.median(sim.soil.h))
+    th, de = math.radians(30.0), math.radians(28.0)
+    a = 9.81 * (math.sin(th) - math.cos(th) * math.tan(de))
+    v0 = sim.volume0["soil"]
+    worst_h = worst_v = 0.0
+    for t in (0.5, 1.0, 1.5, 2.0):
+        while sim.t < t:
+            sim.step(t)
+        x, h, u = sim.soil.x[:, 0], sim.soil.h, sim.soil.v[:, 0] / math.cos(th)
+        near = x > 14.6
+        assert near.sum() >= 6
+        worst_h = max(worst_h, float(np.abs(h[near] / h0 - 1.0).max()))
+        worst_v = max(worst_v, float(np.abs(u[near] / (a * t) - 1.0).max()))
+    assert worst_h <= 0.08
+    assert worst_v <= 0.15
+    out, _ = sim.open_volumes("soil")
+    assert out > 0.0
+    assert abs(sim.volume("soil") + out - v0) <= 1e-12 * v0
+
+
 def test_reflection_run_ended_before_the_reflected_window_reports_nan():
     """A run shorter than the incident window has nothing reflected to measure: it
     completes and its window coefficient is NaN (it raised a ValueError before)."""

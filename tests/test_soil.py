@@ -280,6 +280,7 @@ def test_each_scene_runs_only_its_operators(tmp_path):
         "water.open.ghosts",
         "water.walls.ghosts",
         "water.neighbours",
+        "soil.open.ghosts",
         "soil.walls.ghosts",
         "soil.neighbours",
         "coupling.soil_depth_at_water",

@@ -129,6 +129,23 @@ def test_bouchut_lake_bitwise_with_an_empty_rank():
 
 
 @pytest.mark.mpi(min_size=2)
+def test_soil_flowing_out_across_an_open_line_bitwise(tmp_path):
+    """A soil layer leaving through an open line on the last rank (its outflow buffers
+    and removal there), particles crossing the cuts: bitwise those of one rank."""
+    from mpi4py import MPI
+    from test_open_boundaries import _sliding_layer_cut_by_an_open_line
+
+    from parsph.scene_io import scene_to_toml
+
+    n = MPI.COMM_WORLD.size
+    scene_file = tmp_path / "cut_layer.toml"  # each rank its own copy, the same text
+    scene_file.write_text(scene_to_toml(_sliding_layer_cut_by_an_open_line().scene))
+    cuts = np.linspace(6.0, 12.0, n + 1)[1:-1] if n > 2 else [10.0]
+    got = _check_bitwise(str(scene_file), {"scene.t_end": "1.0"}, cuts=cuts, imbalance=9e9)
+    assert got["migrated"] > 0
+
+
+@pytest.mark.mpi(min_size=2)
 def test_thacker_2d_bitwise_with_particles_crossing_the_cut():
     """2D water over a paraboloid, walls all round, strips along x cut through the basin."""
     from mpi4py import MPI
