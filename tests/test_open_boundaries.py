@@ -374,8 +374,8 @@ def test_inflow_normal_flow():
 
 def test_soil_leaves_through_an_open_line():
     """A Coulomb layer sliding down a 30 deg slope (sliding-layer) past an open line at
-    x = 24 m: the soil front leaves (removal, its edge a free front), nothing is left
-    beyond the line and the soil volume budget is exact."""
+    x = 24 m: the soil front leaves (removed as it crosses, its outflow buffers beyond
+    the line), nothing is left beyond the line and the soil volume budget is exact."""
     from parsph.scene_io import scene_from_dict
     from parsph.scenes import registry
 
