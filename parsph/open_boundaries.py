@@ -679,6 +679,8 @@ class OpenBoundaries:
             return None
         k, _, dist, foot, inward, out = net.locate(x)
         near = np.nonzero(dist < 3.0 * reach)[0]
+        if len(near) == 0:
+            return None  # no star state to fit, no particle that sees a buffer
         src = {key: own[key][near] for key in ("x", "gid", "l", "eta", "v", "V", "h")}
         act = np.nonzero(~out & (dist < reach))[0]
         b = net.buffer(reach)
