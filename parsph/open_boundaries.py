@@ -512,8 +512,9 @@ class OpenBoundaries:
         self.g = g
         self.depth_floor = depth_floor
         self.lines = [OpenLine(s, dim, extent, k) for k, s in enumerate(lines)]
-        for ln in self.lines if not absorbing else ():
-            ln.absorbing = False
+        if not absorbing:
+            for ln in self.lines:
+                ln.absorbing = False
         self.inflows = [
             InflowLine(s, dim, extent, k, spacing, l_factor) for k, s in enumerate(inflows)
         ]

@@ -521,13 +521,13 @@ class Simulation:
                 hw = ws.spread(cover * np.maximum(eta_w - z[:n] - ws.h[:n], 0.0))
             else:
                 hw = np.zeros(len(ws.x))
-            if ws.fixed is not None:
+            fx = np.flatnonzero(ws.fixed) if ws.fixed is not None else ()
+            if len(fx):
                 # the soil's open-line buffers copy no particle: their terrain and the
                 # water's load over them are taken where they are
-                fx = np.flatnonzero(ws.fixed)
                 z = z.copy()
                 z[fx] = self.elevation(ws.x[fx])
-                if ww is not None and len(fx):
+                if ww is not None:
                     e, cover_b = self.water_surface_at(ws.x[fx], ww)
                     hw[fx] = cover_b * np.maximum(e - ws.eta_fixed[fx], 0.0)
             ws.eta = z + ws.h + self.r * hw
