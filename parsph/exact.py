@@ -13,7 +13,9 @@ import numpy as np
 G = 9.81
 
 
-def ritter(x: np.ndarray, t: float, h0: float, x0: float = 0.0, g: float = G):
+def ritter(
+    x: np.ndarray, t: float, h0: float, x0: float = 0.0, g: float = G
+) -> tuple[np.ndarray, np.ndarray]:
     """Depth and velocity of Ritter's dam break (reservoir of depth ``h0`` left of ``x0``).
 
     .. math::
@@ -55,7 +57,9 @@ def stoker_state(h_l: float, h_r: float, g: float = G) -> tuple[float, float, fl
     return float(h_m), float(s * (1.0 - h_r / h_m)), float(s)
 
 
-def stoker(x: np.ndarray, t: float, h_l: float, h_r: float, x0: float = 0.0, g: float = G):
+def stoker(
+    x: np.ndarray, t: float, h_l: float, h_r: float, x0: float = 0.0, g: float = G
+) -> tuple[np.ndarray, np.ndarray]:
     """Depth and velocity of Stoker's dam break at time ``t``."""
     h_m, u_m, s = stoker_state(h_l, h_r, g)
     c_l, c_m = np.sqrt(g * h_l), np.sqrt(g * h_m)
@@ -74,8 +78,15 @@ def stoker(x: np.ndarray, t: float, h_l: float, h_r: float, x0: float = 0.0, g: 
 
 
 def thacker_planar(
-    x, y, t, a: float = 1.0, h0: float = 0.1, eta: float = 0.5, center=(2.0, 2.0), g: float = G
-):
+    x: np.ndarray,
+    y: np.ndarray,
+    t: float,
+    a: float = 1.0,
+    h0: float = 0.1,
+    eta: float = 0.5,
+    center: tuple[float, float] = (2.0, 2.0),
+    g: float = G,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Thacker's planar oscillation in the paraboloid :math:`z = -h_0 (1 - r^2/a^2)`.
 
     .. math::
@@ -103,7 +114,9 @@ def thacker_period(a: float = 1.0, h0: float = 0.1, g: float = G) -> float:
     return float(2 * np.pi * a / np.sqrt(2 * g * h0))
 
 
-def mangeney(s, t: float, h0: float, theta_deg: float, delta_deg: float, g: float = 9.81):
+def mangeney(
+    s: np.ndarray, t: float, h0: float, theta_deg: float, delta_deg: float, g: float = 9.81
+) -> tuple[np.ndarray, np.ndarray]:
     """Granular dam break on an incline (Mangeney et al. 2000), slope-aligned.
 
     Normal thickness and along-slope speed at abscissa ``s`` and time ``t`` > 0

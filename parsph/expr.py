@@ -449,7 +449,7 @@ class Expr:
             raise ExprError(f"expression {self.text!r} uses y but no y values were given")
         return env, shape
 
-    def __call__(self, x, y=None, t: float = 0.0) -> np.ndarray:
+    def __call__(self, x: np.ndarray, y: np.ndarray | None = None, t: float = 0.0) -> np.ndarray:
         """Evaluate at points ``x`` (and ``y``), time ``t``.
 
         Parameters
@@ -470,7 +470,9 @@ class Expr:
             v = _value(self._tree, env)
         return np.array(np.broadcast_to(v, shape), dtype=np.float64)
 
-    def gradient(self, x, y=None, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def gradient(
+        self, x: np.ndarray, y: np.ndarray | None = None, t: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Exact spatial derivatives ``(d/dx, d/dy)`` at the given points.
 
         The derivative is obtained by applying differentiation rules node by

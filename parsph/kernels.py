@@ -19,8 +19,12 @@ also run as plain Python with ``NUMBA_DISABLE_JIT=1``.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numba as nb
+
+if TYPE_CHECKING:
+    import numpy as np
 
 SUPPORT = 2.0  # kernel support in units of the smoothing length
 
@@ -72,7 +76,7 @@ def dwdr(r: float, l: float, dim: int) -> float:
     return 0.0
 
 
-def w_array(r, l, dim: int):
+def w_array(r: np.ndarray | float, l: np.ndarray | float, dim: int) -> np.ndarray:
     """Vectorised kernel values (NumPy) for post-processing and sampling."""
     import numpy as np
 

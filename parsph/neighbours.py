@@ -204,8 +204,14 @@ def _grid(c: CellList) -> tuple:
 
 
 def neighbour_list(
-    x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True, scatter: bool = False
-):
+    x_t: np.ndarray,
+    l_t: np.ndarray | None,
+    x_s: np.ndarray,
+    l_s: np.ndarray,
+    cells: CellList,
+    exclude_self: bool = True,
+    scatter: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
     """One-off canonical neighbour list (see :class:`NeighbourSearch`)."""
     return NeighbourSearch()(x_t, l_t, x_s, l_s, cells, exclude_self, scatter)
 

@@ -90,7 +90,9 @@ critical depth :math:`(q^2/g)^{1/3}`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
@@ -98,6 +100,10 @@ import numpy as np
 from parsph.boundaries import GHOST_STRIDE
 from parsph.kernels import SUPPORT, pair_length, w
 from parsph.neighbours import build_cells, neighbour_list
+
+if TYPE_CHECKING:
+    from parsph.parallel import Seam
+    from parsph.particles import Layer
 
 STAR_DEPTH = 0.0  # centre of the star-state fit, in units of the reach inside the line
 INNER_DEPTH = 1.0  # the same for supercritical outflow and for the inflows' interior state
@@ -107,7 +113,7 @@ INFLOW_GID_BASE = np.int64(1) << np.int64(34)  # first gid of particles created 
 INFLOW_GID_SPAN = np.int64(1) << np.int64(30)  # gids reserved per inflow line
 
 
-def series_value(spec, t: float) -> float:
+def series_value(spec: float | Sequence[Sequence[float]] | None, t: float) -> float:
     """A constant, or a time series ((t0, v0), (t1, v1), ...) interpolated linearly at ``t``."""
     if spec is None:
         return math.nan
@@ -209,7 +215,9 @@ def mls_linear(p, l_t, x, A, l, f, start, nbr, p_eval):
     return out, grad, ok
 
 
-def riemann_state(h_star, u_star, h_inf, g, absorbing: bool = True):
+def riemann_state(
+    h_star: np.ndarray, u_star: np.ndarray, h_inf: np.ndarray, g: float, absorbing: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Boundary depth and outward normal velocity from the star state (vectorised).
 
     Supercritical outflow (:math:`u^* > c^*`) or ``absorbing=False``: the star
@@ -245,7 +253,9 @@ class Polyline:
     length: np.ndarray  # (m,)
 
     @classmethod
-    def from_points(cls, points, dim: int, extent) -> Polyline:
+    def from_points(
+        cls, points: Sequence[Sequence[float]], dim: int, extent: Sequence[tuple[float, float]]
+    ) -> Polyline:
         pts = np.asarray(points, float)
         if dim == 1:
             mid = 0.5 * (extent[0][0] + extent[0][1])
@@ -257,7 +267,7 @@ class Polyline:
         n = np.column_stack([-t[:, 1], t[:, 0]])
         return cls(pts[:-1].copy(), t, n, length)
 
-    def nearest(self, x: np.ndarray, reach: float):
+    def nearest(self, x: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest segment of each point, its signed normal distance ``d`` (> 0 in the
         fluid), and whether the point lies within ``reach`` of that segment's extent."""
         if x.shape[1] == 1:
@@ -372,7 +382,9 @@ class OpenNetwork:
         self._band = -1.0
         self._cand: dict[str, np.ndarray] = {}
 
-    def locate(self, x: np.ndarray):
+    def locate(
+        self, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Nearest segment ``k``, signed distance ``d``, distance ``dist``, foot point,
         inward unit normal at the foot and whether each point is outside."""
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -538,7 +550,7 @@ class OpenBoundaries:
         """Volume (local to this rank) created by inflows so far."""
         return math.fsum(self.created())
 
-    def checkpoint_state(self, seam) -> dict:
+    def checkpoint_state(self, seam: Seam) -> dict:
         """What later steps depend on: removed and created volumes (all ranks', on
         every rank; exactly-rounded sums do not depend on how they are split) and
         the inflow buffers' progress (the same on every rank)."""
@@ -552,7 +564,7 @@ class OpenBoundaries:
         ]
         return out
 
-    def restore_state(self, state: dict, seam) -> None:
+    def restore_state(self, state: dict, seam: Seam) -> None:
         """Continue from :meth:`checkpoint_state` (rank 0 keeps the volumes)."""
         keep = seam.rank == 0
         self._out_parts = [np.asarray(state["removed"], float)] if keep else []
@@ -562,7 +574,7 @@ class OpenBoundaries:
             inf.rows_made = int(st["rows_made"])
             inf.h_in, inf.u_in = float(st["h_in"]), float(st["u_in"])
 
-    def replicate(self, seam) -> None:
+    def replicate(self, seam: Seam) -> None:
         """Every rank gets the removed and created volumes of all ranks (before the run
         continues replicated, e.g. for the end-of-run metrics)."""
         self._out_parts = [np.concatenate(seam.allgather(self.removed()))]
@@ -577,7 +589,14 @@ class OpenBoundaries:
         return np.concatenate(self._in_parts) if self._in_parts else np.zeros(0)
 
     # -------------------------------------------------------------- star state
-    def star(self, fields, pts: np.ndarray, reach: float, inward=None, depth=None):
+    def star(
+        self,
+        fields: dict[str, np.ndarray],
+        pts: np.ndarray,
+        reach: float,
+        inward: np.ndarray | None = None,
+        depth: float | np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """MLS fit of (eta, v) of ``fields`` at ``pts``: (eta*, v*, gradients (m, d, 1 + d), ok).
 
         The fit is centred ``STAR_DEPTH * reach`` inside the line along ``inward``
@@ -787,7 +806,13 @@ class OpenBoundaries:
                 ts = min(ts, inf.l_factor * inf.dx / (c + inf.u_in))
         return ts
 
-    def after_step(self, layer, t: float, dt: float, owns=None) -> None:
+    def after_step(
+        self,
+        layer: Layer,
+        t: float,
+        dt: float,
+        owns: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         """Remove particles that left through an open (or behind an inflow) line and
         create the inflow rows that crossed their line during the step ``[t, t + dt]``.
 

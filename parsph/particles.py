@@ -8,6 +8,7 @@ particles) are assembled for each evaluation and never stored in the layer.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -56,7 +57,7 @@ def lattice_cells(lo: float, hi: float, spacing: float) -> float:
         return float(np.floor((hi - lo) / spacing + 1e-9))
 
 
-def lattice(extent, spacing: float) -> np.ndarray:
+def lattice(extent: Sequence[tuple[float, float]], spacing: float) -> np.ndarray:
     """Cell-centred lattice points of ``spacing`` covering ``extent``: (n, dim)."""
     axes = []
     for lo, hi in extent:

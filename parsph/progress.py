@@ -22,7 +22,7 @@ class Progress:
         self.start = time.perf_counter()
         self.last = -1e9
 
-    def update(self, t: float, dt: float, particles: int, steps: int, force: bool = False):
+    def update(self, t: float, dt: float, particles: int, steps: int, force: bool = False) -> None:
         if not self.enabled:
             return
         now = time.perf_counter()
@@ -52,7 +52,7 @@ class Progress:
         self.stream.write(("\n" if self.tty else "") + f"parsph: {text}\n")
         self.stream.flush()
 
-    def close(self):
+    def close(self) -> None:
         if self.tty:
             self.stream.write("\n")
             self.stream.flush()

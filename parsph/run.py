@@ -19,6 +19,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +30,9 @@ from parsph.scene import Scene, SceneError
 from parsph.scenes import BuiltinScene, mass_rel_change, registry
 from parsph.simulation import Simulation, SimulationError
 from parsph.stopping import StopRequest, WallClock
+
+if TYPE_CHECKING:
+    from parsph.io.checkpoint import Checkpoint
 
 
 @dataclass
@@ -113,7 +117,7 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
 
 
-def input_files(scene: Scene, base_dir=None) -> dict[str, Path]:
+def input_files(scene: Scene, base_dir: Path | str | None = None) -> dict[str, Path]:
     """The files a scene reads, by the field that names them: the DEM and the depth
     rasters (as the terrain and the seeding open them, relative to ``base_dir``)."""
     files = {}
@@ -154,7 +158,9 @@ def scene_record(resolved: Resolved) -> dict:
     }
 
 
-def resolve_checkpoint(ck, until: float | None = None, what: str = "--until") -> Resolved:
+def resolve_checkpoint(
+    ck: Checkpoint, until: float | None = None, what: str = "--until"
+) -> Resolved:
     """The scene a checkpoint was written for, rebuilt from its stored TOML text, with
     its built-in scene object (for the metrics); ``until`` replaces ``t_end`` (``what``:
     where the user gave it, for the error message)."""
@@ -209,7 +215,7 @@ def scene_differences(a: Scene, b: Scene) -> list[str]:
     return diff(tables(a), tables(b), "")
 
 
-def load_checkpoint(target: Path, seam: Seam):
+def load_checkpoint(target: Path, seam: Seam) -> Checkpoint | None:
     """The newest good checkpoint at ``target`` (a file, or a run or checkpoint folder),
     chosen by rank 0 (its warnings on stderr) and read by every rank; None if there is
     none.  Raises :class:`~parsph.io.checkpoint.CheckpointError` if none verifies."""
@@ -274,7 +280,7 @@ def run(
     progress: bool = True,
     threads: int = 1,
     checkpoints: CheckpointPolicy | None = None,
-    restart=None,
+    restart: Checkpoint | None = None,
     stop: StopRequest | None = None,
     clock: WallClock | None = None,
 ) -> dict:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -22,6 +22,18 @@ from parsph.expr import compile_expr
 from parsph.particles import Layer, lattice, lattice_cells, points_in_polygon
 from parsph.scene import Region
 from parsph.terrain import RasterTerrain
+
+if TYPE_CHECKING:
+    from typing import Protocol
+
+    from parsph.boundaries import Walls
+    from parsph.scene import SoilLayer, WaterLayer
+
+    class Bed(Protocol):
+        """What the seeding reads of a terrain (or of the soil's top): its elevation."""
+
+        def elevation(self, p: np.ndarray, /) -> np.ndarray: ...
+
 
 # Most lattice points a layer may have.  Every rank seeds the whole lattice before
 # keeping its share, at about 100 bytes a point in 2D (positions, elevations, depths,
@@ -54,7 +66,9 @@ def _value(spec, p: np.ndarray) -> np.ndarray:
     return np.full(len(p), float(spec))
 
 
-def region_depth(region: Region, p: np.ndarray, z: np.ndarray, base_dir=None) -> np.ndarray:
+def region_depth(
+    region: Region, p: np.ndarray, z: np.ndarray, base_dir: Path | str | None = None
+) -> np.ndarray:
     """Initial depth of ``region`` at points ``p`` over terrain elevations ``z``.
 
     A relative raster path is joined to ``base_dir``; an absolute one (as
@@ -63,7 +77,7 @@ def region_depth(region: Region, p: np.ndarray, z: np.ndarray, base_dir=None) ->
     return depth_function(region, base_dir)(p, z)
 
 
-def depth_function(region: Region, base_dir=None) -> DepthFunction:
+def depth_function(region: Region, base_dir: Path | str | None = None) -> DepthFunction:
     """``f(p, z)``: the initial depth of ``region`` at points ``p`` over elevations ``z``
     (a depth raster is read once, here)."""
     if region.level is not None:
@@ -79,7 +93,7 @@ def depth_function(region: Region, base_dir=None) -> DepthFunction:
     return lambda p, z: np.maximum(_value(depth, p), 0.0)
 
 
-def lattice_size(extent, spacing: float) -> float:
+def lattice_size(extent: Sequence[tuple[float, float]], spacing: float) -> float:
     """Number of points of the seeding lattice (:func:`parsph.particles.lattice`) of
     ``spacing`` over ``extent``, computed without building it (a float: may be huge)."""
     return math.prod(max(lattice_cells(lo, hi, spacing), 1.0) for lo, hi in extent)
@@ -95,11 +109,11 @@ class RegionCheck(NamedTuple):
 
 def check_region(
     region: Region,
-    terrain,
-    extent,
+    terrain: Bed,
+    extent: Sequence[tuple[float, float]],
     spacing: float,
     earlier: Sequence[Region] = (),
-    base_dir=None,
+    base_dir: Path | str | None = None,
     chunk: int = CHUNK,
 ) -> RegionCheck:
     """Whether ``region`` seeds a particle after the regions ``earlier`` took theirs.
@@ -144,11 +158,11 @@ class NonFinite(NamedTuple):
 
 def first_non_finite(
     region: Region,
-    terrain,
-    extent,
+    terrain: Bed,
+    extent: Sequence[tuple[float, float]],
     spacing: float,
     earlier: Sequence[Region] = (),
-    base_dir=None,
+    base_dir: Path | str | None = None,
     chunk: int = CHUNK,
     max_depth: float = math.inf,
     max_speed: float = math.inf,
@@ -242,7 +256,14 @@ WALL_GAP = 0.25  # no particle closer to a wall than this many spacings
 
 
 def seed_layer(
-    name: str, spec, terrain, extent, dim: int, gid0: int = 0, base_dir=None, walls=None
+    name: str,
+    spec: WaterLayer | SoilLayer,
+    terrain: Bed,
+    extent: Sequence[tuple[float, float]],
+    dim: int,
+    gid0: int = 0,
+    base_dir: Path | str | None = None,
+    walls: Walls | None = None,
 ) -> Layer:
     """Particles of one layer from its scene spec (spacing, regions).
 

@@ -264,7 +264,7 @@ class Simulation:
         return ops
 
     # ------------------------------------------------------------------ helpers
-    def smoothing_length(self, V, h) -> np.ndarray:
+    def smoothing_length(self, V: np.ndarray, h: np.ndarray) -> np.ndarray:
         return water.smoothing_length(V, h, self.num.l_factor, self.dim, self.num.depth_floor)
 
     def elevation(self, x: np.ndarray) -> np.ndarray:
@@ -379,13 +379,14 @@ class Simulation:
         (:func:`parsph.physics.soil.effective_gravity`)."""
         return soil.effective_gravity(self.g, self.bed_vhv(x, v))
 
-    def reach(self, name: str, h) -> float:
+    def reach(self, name: str, h: np.ndarray) -> float:
         """Largest pair reach :math:`2 \\max l` of layer ``name`` at depths ``h``, global."""
         l = self.smoothing_length(self.layers[name].V, h)
         return SUPPORT * self.seam.max(float(l.max()) if len(l) else 0.0)
 
     def sources(
-        self, name: str, x, v, h, width: float | None = None, reach=None,
+        self, name: str, x: np.ndarray, v: np.ndarray, h: np.ndarray,
+        width: float | None = None, reach: float | None = None,
         open_ghosts: bool = False, under: Work | None = None,
     ) -> Work:  # fmt: skip
         """Owned particles of layer ``name``, remote ghosts within ``width`` (default: the
@@ -432,7 +433,7 @@ class Simulation:
         n = wk.n_owned
         wk.start, wk.nbr = self.search[name](wk.x[:n], wk.l[:n], wk.x, wk.l, wk.cells)
 
-    def work(self, x, v, h, name: str = "water") -> Work:
+    def work(self, x: np.ndarray, v: np.ndarray, h: np.ndarray, name: str = "water") -> Work:
         """Layer ``name`` (alone) with ghosts, neighbour lists and its surface ``eta``."""
         wk = self.sources(name, x, v, h)
         self._neighbours(name, wk)
@@ -455,7 +456,7 @@ class Simulation:
         start, nbr = self._scatter(points, ws)
         return coupling.summation_depth(points, ws.x, ws.V, ws.l, start, nbr)
 
-    def water_surface_at(self, points: np.ndarray, ww: Work):
+    def water_surface_at(self, points: np.ndarray, ww: Work) -> tuple[np.ndarray, np.ndarray]:
         r"""Shepard free surface of the water at ``points`` and how far the water covers them.
 
         The surface is :math:`\eta = \sum_j A_j \eta_j W_j / S`, with

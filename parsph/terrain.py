@@ -82,7 +82,7 @@ class AnalyticTerrain:
             extent = ((-np.inf, np.inf),) * dim
         self.extent: Extent = tuple((float(a), float(b)) for a, b in extent)
 
-    def contains(self, pos) -> np.ndarray:
+    def contains(self, pos: np.ndarray) -> np.ndarray:
         """Boolean array: which positions lie inside ``extent``."""
         return _contains(self.extent, _as_positions(pos, self.dim))
 
@@ -90,12 +90,12 @@ class AnalyticTerrain:
         p = _as_positions(pos, self.dim)
         return p[:, 0], (p[:, 1] if self.dim == 2 else None)
 
-    def elevation(self, pos) -> np.ndarray:
+    def elevation(self, pos: np.ndarray) -> np.ndarray:
         """Elevation Z at ``(N, dim)`` positions, shape ``(N,)``."""
         x, y = self._xy(pos)
         return self.expr(x, y)
 
-    def gradient(self, pos) -> np.ndarray:
+    def gradient(self, pos: np.ndarray) -> np.ndarray:
         """Gradient of Z at ``(N, dim)`` positions, shape ``(N, dim)``."""
         x, y = self._xy(pos)
         dx, dy = self.expr.gradient(x, y)
@@ -350,7 +350,7 @@ class RasterTerrain:
         g = read_esri_ascii(path, allow_nodata=False)
         return cls(g.x0, g.y0, g.cellsize, g.values, name=str(path))
 
-    def contains(self, pos) -> np.ndarray:
+    def contains(self, pos: np.ndarray) -> np.ndarray:
         """Boolean array: which positions lie inside the grid extent."""
         return _contains(self.extent, _as_positions(pos, 2), self._tol)
 
@@ -380,12 +380,12 @@ class RasterTerrain:
         Z = self.Z
         return Z[j, i], Z[j, i + 1], Z[j + 1, i], Z[j + 1, i + 1], fx, fy
 
-    def elevation(self, pos) -> np.ndarray:
+    def elevation(self, pos: np.ndarray) -> np.ndarray:
         """Bilinear elevation at ``(N, 2)`` positions, shape ``(N,)``."""
         z00, z10, z01, z11, fx, fy = self._cells(pos)
         return (z00 * (1 - fx) + z10 * fx) * (1 - fy) + (z01 * (1 - fx) + z11 * fx) * fy
 
-    def gradient(self, pos) -> np.ndarray:
+    def gradient(self, pos: np.ndarray) -> np.ndarray:
         """Exact gradient of the bilinear interpolant, shape ``(N, 2)``."""
         z00, z10, z01, z11, fx, fy = self._cells(pos)
         dzdx = ((z10 - z00) * (1 - fy) + (z11 - z01) * fy) / self.cellsize

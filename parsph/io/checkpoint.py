@@ -55,9 +55,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from parsph.parallel import Seam
 
 FORMAT = "parsph-checkpoint"
 FORMAT_VERSION = 2
@@ -179,7 +182,7 @@ def mpio_available() -> bool:
     return bool(h5py.get_config().mpi)
 
 
-def choose_writer(seam, writer: str = "auto") -> str:
+def choose_writer(seam: Seam, writer: str = "auto") -> str:
     """``"mpio"`` or ``"root"`` for ``writer`` in ``auto | mpio | root`` on ``seam``."""
     if writer not in ("auto", "mpio", "root"):
         raise ValueError(f"checkpoint writer must be auto, mpio or root, not {writer!r}")
@@ -384,7 +387,7 @@ def _attr_str(v: Any) -> str:
 def write_checkpoint(
     folder: Path,
     *,
-    seam,
+    seam: Seam,
     layers: dict[str, dict[str, np.ndarray]],
     simulation: dict[str, Any],
     run: dict[str, Any],

@@ -27,14 +27,20 @@ two-layer scene computes with a neighbour search of the soil.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from parsph.parallel import Seam
+    from parsph.simulation import Simulation
 
 NODATA = -9999.0
 
 
-def field_names(layers) -> list[str]:
+def field_names(layers: Iterable[str]) -> list[str]:
     """The fields kept for the layers ``layers`` (names), in output order."""
     names = []
     for layer in layers:
@@ -70,7 +76,7 @@ class Maxima:
         i = np.floor((np.asarray(x, float) - self.lo) / self.cell).astype(np.int64)
         return tuple(np.clip(i[:, d], 0, n - 1) for d, n in enumerate(self.shape))
 
-    def update(self, sim) -> None:
+    def update(self, sim: Simulation) -> None:
         """Put the particles this rank owns in ``sim`` into the grids.
 
         Collective: every rank computes the water's surface, also a rank that owns no
@@ -87,11 +93,11 @@ class Maxima:
             for key, val in values.items():
                 np.maximum.at(self.grids[key], at, val)
 
-    def combined(self, seam) -> dict[str, np.ndarray]:
+    def combined(self, seam: Seam) -> dict[str, np.ndarray]:
         """The grids over all ranks (collective: every rank calls it and gets them)."""
         return {n: seam.max_array(self.grids[n]) for n in self.names}
 
-    def state(self, seam) -> dict:
+    def state(self, seam: Seam) -> dict:
         """What a checkpoint stores (collective): the combined grids and the geometry."""
         return {
             "lo": self.lo.copy(),

@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mpi4py import MPI
+
+_T = TypeVar("_T")
 
 
 class Seam:
@@ -36,7 +43,7 @@ class Seam:
         """Concatenate ``array`` from all ranks on rank 0 (rank order); None elsewhere."""
         raise NotImplementedError
 
-    def bcast(self, obj):
+    def bcast(self, obj: _T) -> _T:
         """Broadcast a small Python object from rank 0."""
         raise NotImplementedError
 
@@ -44,7 +51,7 @@ class Seam:
         """End the whole job from any rank with ``message``."""
         raise SystemExit(f"parsph: {message}")
 
-    def allgather(self, obj) -> list:
+    def allgather(self, obj: _T) -> list[_T]:
         """A small Python object from every rank, as a list in rank order, on every rank."""
         raise NotImplementedError
 
@@ -59,7 +66,7 @@ class Seam:
         return int(n)
 
     @property
-    def comm(self):
+    def comm(self) -> MPI.Comm | None:
         """The mpi4py communicator of the ranks (for parallel HDF5), or None when serial."""
         return None
 
@@ -70,7 +77,13 @@ class Seam:
     # -------------------------------------------------------- decomposition hooks
     # One process (and the replicated fallback) owns every particle: these
     # defaults are the serial behaviour.  parsph.parallel.strips overrides them.
-    def distribute(self, layers: dict, extent, anchors=None, centre_line=None) -> None:
+    def distribute(
+        self,
+        layers: dict,
+        extent: Sequence[tuple[float, float]],
+        anchors: np.ndarray | None = None,
+        centre_line: Sequence[float] | np.ndarray | None = None,
+    ) -> None:
         """Keep only this rank's particles of ``layers`` (every rank holds all of them).
 
         ``anchors``: points (gauges) whose owner must see the particles around
@@ -106,7 +119,7 @@ class Seam:
         """``array`` of all ranks' particles in gid order, on every rank (collective)."""
         return np.asarray(array)[np.argsort(gid, kind="stable")]
 
-    def first_error(self, error):
+    def first_error(self, error: _T | None) -> _T | None:
         """The first (lowest-rank) non-None ``error`` of all ranks, on every rank.
 
         Collective: every rank calls it at the same point, so an error found on
@@ -163,10 +176,10 @@ class SerialSeam(Seam):
     def gather(self, array: np.ndarray) -> np.ndarray:
         return np.asarray(array)
 
-    def bcast(self, obj):
+    def bcast(self, obj: _T) -> _T:
         return obj
 
-    def allgather(self, obj) -> list:
+    def allgather(self, obj: _T) -> list[_T]:
         return [obj]
 
     def any(self, flag: bool) -> bool:
@@ -186,7 +199,7 @@ class MpiSeam(Seam):
         self.size = self.comm.Get_size()
 
     @property
-    def comm(self):
+    def comm(self) -> MPI.Comm:
         return self._comm
 
     def _ordered(self, value: float, op) -> float:
@@ -228,10 +241,10 @@ class MpiSeam(Seam):
         self.comm.Gatherv(array, None, root=0)
         return None
 
-    def bcast(self, obj):
+    def bcast(self, obj: _T) -> _T:
         return self.comm.bcast(obj, root=0)
 
-    def allgather(self, obj) -> list:
+    def allgather(self, obj: _T) -> list[_T]:
         return self.comm.allgather(obj)
 
     def any(self, flag: bool) -> bool:
@@ -262,10 +275,10 @@ class ReplicatedSeam(SerialSeam):
     def gather(self, array: np.ndarray) -> np.ndarray | None:
         return np.asarray(array) if self.rank == 0 else None
 
-    def bcast(self, obj):
+    def bcast(self, obj: _T) -> _T:
         return self.inner.bcast(obj)
 
-    def allgather(self, obj) -> list:
+    def allgather(self, obj: _T) -> list[_T]:
         return self.inner.allgather(obj)
 
     def any(self, flag: bool) -> bool:
@@ -275,7 +288,7 @@ class ReplicatedSeam(SerialSeam):
         return int(n) if self.rank == 0 else 0
 
     @property
-    def comm(self):
+    def comm(self) -> MPI.Comm:
         return self.inner.comm
 
     def abort(self, message: str, code: int = 1) -> None:

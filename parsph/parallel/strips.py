@@ -43,6 +43,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Sequence
+from typing import TypeVar
 
 import numpy as np
 
@@ -53,6 +55,8 @@ log = logging.getLogger("parsph.parallel")
 TAG_HALO = 11
 TAG_MIGRATE = 12
 SKIN = 1.01  # halo widened by 1 %: distances that round to the width still get their ghosts
+
+_T = TypeVar("_T")
 
 
 def balanced_cuts(s: np.ndarray, parts: int) -> np.ndarray:
@@ -160,7 +164,13 @@ class StripSeam(MpiSeam):
         return owner(self.abscissa(np.asarray(points, float)), self.cuts) == self.rank
 
     # ------------------------------------------------------------ distribution
-    def distribute(self, layers: dict, extent, anchors=None, centre_line=None) -> None:
+    def distribute(
+        self,
+        layers: dict,
+        extent: Sequence[tuple[float, float]],
+        anchors: np.ndarray | None = None,
+        centre_line: Sequence[float] | np.ndarray | None = None,
+    ) -> None:
         """Cut the channel (every rank holds every particle) and keep this rank's share.
 
         ``anchors``: points (the gauges) whose owner must see the particles around
@@ -300,7 +310,7 @@ class StripSeam(MpiSeam):
         if mean > 0 and counts.max() > (1.0 + self.imbalance) * mean:
             self.recut(layers, counts)
 
-    def recut(self, layers: dict, counts=None) -> None:
+    def recut(self, layers: dict, counts: np.ndarray | None = None) -> None:
         """Balance the cuts on the abscissae of all particles of all layers, then migrate."""
         t0 = time.perf_counter()
         s = np.concatenate([self.abscissa(lay.x) for lay in layers.values()])
@@ -402,7 +412,7 @@ class StripSeam(MpiSeam):
         g = self._allgatherv(np.asarray(gid, np.int64))
         return self._allgatherv(np.asarray(array))[np.argsort(g, kind="stable")]
 
-    def first_error(self, error):
+    def first_error(self, error: _T | None) -> _T | None:
         flags = np.empty(self.size, np.int64)
         self.comm.Allgather(np.array([0 if error is None else 1], np.int64), flags)
         if not flags.any():

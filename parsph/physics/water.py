@@ -64,6 +64,7 @@ every pair, with :math:`l_i = k\\,(V_i / h_i)^{1/d}`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numba as nb
 import numpy as np
@@ -342,7 +343,7 @@ def edge_drop(
     h: np.ndarray,
     deficit: np.ndarray,
     grad_eta: np.ndarray,
-    elevation,
+    elevation: Callable[[np.ndarray], np.ndarray],
     reach: float = 2.0,
     noise: float = 0.0,
 ) -> np.ndarray:

@@ -9,9 +9,14 @@ file), what it monitors during the run, and the metrics it reports in
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from parsph.simulation import Simulation
 
 
 class BuiltinScene:
@@ -43,11 +48,11 @@ class BuiltinScene:
         """The scene tables (as in a TOML file) for parameters ``p``."""
         raise NotImplementedError
 
-    def start(self, sim) -> dict[str, Any]:
+    def start(self, sim: Simulation) -> dict[str, Any]:
         """Monitoring state at t = 0."""
         return {"volume0": {name: sim.volume(name) for name in sim.layers}}
 
-    def on_step(self, sim, state: dict[str, Any]) -> None:
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         """Called after every step."""
 
     def checkpoint_state(self, state: dict[str, Any]) -> dict[str, Any]:
@@ -55,16 +60,16 @@ class BuiltinScene:
         arrays and scalars, :mod:`parsph.io.checkpoint`); default: ``state`` itself."""
         return state
 
-    def restore_state(self, sim, stored: dict[str, Any]) -> dict[str, Any]:
+    def restore_state(self, sim: Simulation, stored: dict[str, Any]) -> dict[str, Any]:
         """The monitoring state of a restarted run, from what :meth:`checkpoint_state`
         stored; default: ``stored`` itself."""
         return stored
 
-    def metrics(self, sim, state: dict[str, Any]) -> tuple[dict, dict]:
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         """``(metrics, references)`` at the end of the run."""
         return {"mass_rel_change": masses(sim, state)}, {"mass_rel_change": {"max": 1e-12}}
 
-    def plot(self, sim, state: dict[str, Any], out_dir) -> list:
+    def plot(self, sim: Simulation, state: dict[str, Any], out_dir: Path) -> list[Path]:
         """PNG plots of the final state (``state``: the monitoring state); default: a
         profile of every layer (1D, ``profile.png``) or a depth map per layer over the
         terrain's contours (2D: ``map.png`` of the water, or of the soil when there is
@@ -110,7 +115,7 @@ class BuiltinScene:
             )
         return paths
 
-    def exact_profile(self, sim):
+    def exact_profile(self, sim: Simulation) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
         return None
 
 
@@ -136,7 +141,7 @@ def _typed(field: str, default: Any, value: Any) -> Any:
     return value
 
 
-def mass_rel_change(sim, state, name: str = "water") -> float:
+def mass_rel_change(sim: Simulation, state: dict[str, Any], name: str = "water") -> float:
     """Relative error of the volume (mass) budget of layer ``name`` since the start.
 
     :math:`|V + V_{out} - V_{in} - V_0| / (V_0 + V_{in})`, with the volumes that left
@@ -149,12 +154,12 @@ def mass_rel_change(sim, state, name: str = "water") -> float:
     return abs(sim.volume(name) + v_out - v_in - v0) / ref if ref > 0 else 0.0
 
 
-def masses(sim, state) -> dict[str, float]:
+def masses(sim: Simulation, state: dict[str, Any]) -> dict[str, float]:
     """:func:`mass_rel_change` of every layer of the run."""
     return {name: mass_rel_change(sim, state, name) for name in sim.layers}
 
 
-def hyperbolicity_start(sim) -> dict:
+def hyperbolicity_start(sim: Simulation) -> dict:
     """Monitoring state of :func:`hyperbolicity_update` (a plain dict: checkpointed).
 
     Tracks, step by step, where the two-layer system is not hyperbolic; metrics
@@ -176,7 +181,7 @@ def hyperbolicity_start(sim) -> dict:
     }
 
 
-def hyperbolicity_update(sim, h: dict, t0: float = 0.0) -> None:
+def hyperbolicity_update(sim: Simulation, h: dict, t0: float = 0.0) -> None:
     """Measure the state of ``sim`` into ``h`` (collective); times from ``t0``."""
     growth = sim.interface_growth()
     h["growth"] = max(h["growth"], sim.seam.max(float(growth.max(initial=0.0))))
@@ -194,7 +199,7 @@ def hyperbolicity_metrics(h: dict) -> dict[str, float]:
     }
 
 
-def particle_energies(sim, name: str) -> tuple[np.ndarray, np.ndarray]:
+def particle_energies(sim: Simulation, name: str) -> tuple[np.ndarray, np.ndarray]:
     """(total, kinetic) energy of each particle of a layer, J (per metre of width in 1D).
 
     Total :math:`\\rho V (|w|^2/2 + g z_c)`, with w the along-bed speed (the soil's

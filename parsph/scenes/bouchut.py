@@ -46,6 +46,7 @@ Metrics (definitions; the seed does not state them):
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,6 +57,9 @@ from parsph.scenes import (
     hyperbolicity_update,
     masses,
 )
+
+if TYPE_CHECKING:
+    from parsph.simulation import Simulation
 
 COS2 = 1.0 / (1.0 + 0.2**2)  # cos^2 of the 1:5 slope (11.31 deg)
 SHORE = 3.0  # m, the still-water shoreline: b(3) = 0.4
@@ -78,7 +82,7 @@ class BouchutLake(BuiltinScene):
         "drag": 0.0,
     }
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         if p["right_end"] not in ("open", "wall"):
             from parsph.scene import SceneError
 
@@ -112,12 +116,12 @@ class BouchutLake(BuiltinScene):
         }
 
     @staticmethod
-    def front(sim) -> float:
+    def front(sim: Simulation) -> float:
         lay = sim.soil
         deep = lay.h >= FRONT_DEPTH
         return sim.seam.max(float(lay.x[deep, 0].max(initial=-math.inf)))
 
-    def start(self, sim):
+    def start(self, sim: Simulation) -> dict[str, Any]:
         state = super().start(sim)
         state.update(
             front0=self.front(sim),
@@ -133,7 +137,7 @@ class BouchutLake(BuiltinScene):
         lake = sim.water.x[:, 0] >= SHORE
         return sim.seam.max(float(sim.surface("water")[lake].max(initial=-math.inf)))
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         t0, e0 = state["prev"]
         e1 = self._eta_max(sim)
         if state["wave3"] is None and t0 < 3.0 <= sim.t:
@@ -141,7 +145,7 @@ class BouchutLake(BuiltinScene):
         state["prev"] = (sim.t, e1)
         hyperbolicity_update(sim, state["hyperbolicity"])
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         front = self.front(sim)
         speed = sim.seam.max(float(np.abs(sim.soil.v).max(initial=0.0)))
         runout = front - state["front0"]

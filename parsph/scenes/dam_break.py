@@ -18,10 +18,15 @@ A_i = V_i / h_i (must be <= 0.03).  About 5 s (dry) and 15 s (wet) on a laptop c
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from parsph import exact
 from parsph.scenes import BuiltinScene, l1_rel, mass_rel_change
+
+if TYPE_CHECKING:
+    from parsph.simulation import Simulation
 
 
 class _DamBreak(BuiltinScene):
@@ -61,7 +66,7 @@ class DamBreakDry(_DamBreak):
     name = "dam-break-dry"
     summary = "Ritter dam break on a dry bed, 1D, compared with the exact solution at 2 s"
 
-    def exact_depth(self, sim, x):
+    def exact_depth(self, sim: Simulation, x: np.ndarray) -> np.ndarray:
         return exact.ritter(x, sim.t, sim.scene.params["h_left"])[0]
 
 
@@ -70,6 +75,6 @@ class DamBreakWet(_DamBreak):
     summary = "Stoker dam break on a wet bed (depth ratio 0.1), 1D, exact solution at 2 s"
     h_right = 0.1
 
-    def exact_depth(self, sim, x):
+    def exact_depth(self, sim: Simulation, x: np.ndarray) -> np.ndarray:
         hl = sim.scene.params["h_left"]
         return exact.stoker(x, sim.t, hl, self.h_right * hl)[0]

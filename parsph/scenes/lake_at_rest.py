@@ -20,9 +20,14 @@ both must stay <= 1e-3.  About 5 s (1D) on a laptop core.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from parsph.scenes import BuiltinScene, mass_rel_change
+
+if TYPE_CHECKING:
+    from parsph.simulation import Simulation
 
 
 class LakeAtRest(BuiltinScene):
@@ -30,7 +35,7 @@ class LakeAtRest(BuiltinScene):
     summary = "still water over a bump (submerged or emerged), 1D or 2D: must stay still"
     defaults = {"dim": 1, "emerged": False, "spacing": 0.05, "spacing_2d": 0.2, "t_end": 20.0}
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         level = 0.1 if p["emerged"] else 0.5
         if p["dim"] == 1:
             terrain = {"extent": [[0.0, 25.0]], "expr": "max(0, 0.2 - 0.05*(x-10)**2)"}
@@ -51,20 +56,20 @@ class LakeAtRest(BuiltinScene):
             "params": {"level": level},
         }
 
-    def start(self, sim):
+    def start(self, sim: Simulation) -> dict[str, Any]:
         state = super().start(sim)
         state.update(level=sim.scene.params["level"], max_speed=0.0, max_dev=0.0)
         self.on_step(sim, state)
         return state
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         lay = sim.water
         speed = float(np.sqrt(np.sum(lay.v**2, axis=1)).max(initial=0.0))
         dev = float(np.abs(lay.h + sim.elevation(lay.x) - state["level"]).max(initial=0.0))
         state["max_speed"] = max(state["max_speed"], sim.seam.max(speed))
         state["max_dev"] = max(state["max_dev"], sim.seam.max(dev))
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         m = {
             "max_speed": state["max_speed"],
             "max_surface_deviation": state["max_dev"],

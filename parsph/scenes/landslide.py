@@ -38,11 +38,15 @@ Run::
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from parsph import exact
 from parsph.scenes import BuiltinScene, l1_rel, masses
+
+if TYPE_CHECKING:
+    from parsph.simulation import Simulation
 
 G = 9.81
 
@@ -68,7 +72,7 @@ class SlidingLayer(BuiltinScene):
     summary = "Coulomb layer on a uniform slope: exact acceleration (delta < theta) or rest"
     defaults = {"theta": 30.0, "delta": 20.0, "spacing": 0.02, "thickness": 0.1, "t_end": 0.0}
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         c = math.cos(math.radians(p["theta"]))
         hv = p["thickness"] / c
         lo, hi, taper = 5.0 * c, 25.0 * c, 2.0 * c
@@ -77,21 +81,21 @@ class SlidingLayer(BuiltinScene):
         t_end = p["t_end"] if p["t_end"] > 0 else (1.0 if moving else 10.0)
         return _slope_scene(self.name, p, 5.0, 25.0, (0.0, 40.0), depth, t_end)
 
-    def exact_acceleration(self, sim) -> float:
+    def exact_acceleration(self, sim: Simulation) -> float:
         th, de = (math.radians(sim.scene.params[k]) for k in ("theta", "delta"))
         return G * (math.sin(th) - math.cos(th) * math.tan(de))
 
-    def start(self, sim):
+    def start(self, sim: Simulation) -> dict[str, Any]:
         state = super().start(sim)
         state["max_speed"] = 0.0
         state["x0"] = sim.all_sorted("soil", "x")[:, 0]  # gid order, as the end state
         return state
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         speed = float(np.abs(sim.soil.v).max(initial=0.0))
         state["max_speed"] = max(state["max_speed"], sim.seam.max(speed))
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         lay = sim.soil.sort_by_gid()  # the order of state["x0"]
         m = {"mass_rel_change": masses(sim, state), "max_speed": state["max_speed"]}
         ref = {"mass_rel_change": {"max": 1e-12}}
@@ -118,17 +122,17 @@ class GranularDamBreak(BuiltinScene):
     defaults = {"theta": 30.0, "delta": 20.0, "spacing": 0.02, "h0": 1.0, "t_end": 1.0}
     S_BACK = -10.0
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         c = math.cos(math.radians(p["theta"]))
         return _slope_scene(
             self.name, p, self.S_BACK, 0.0, (-12.0, 14.0), p["h0"] / c, p["t_end"]
         ) | {"params": {"theta": p["theta"], "delta": p["delta"], "h0": p["h0"]}}
 
-    def exact_thickness(self, sim, s):
+    def exact_thickness(self, sim: Simulation, s: np.ndarray) -> np.ndarray:
         pr = sim.scene.params
         return exact.mangeney(s, sim.t, pr["h0"], pr["theta"], pr["delta"])[0]
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         pr = sim.scene.params
         th = math.radians(pr["theta"])
         c = math.cos(th)
@@ -145,7 +149,7 @@ class GranularDamBreak(BuiltinScene):
         m = {"l1_depth_error_rel": err, "mass_rel_change": masses(sim, state)}
         return m, {"l1_depth_error_rel": {"max": 0.05}, "mass_rel_change": {"max": 1e-12}}
 
-    def exact_profile(self, sim):
+    def exact_profile(self, sim: Simulation) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
         pr = sim.scene.params
         c = math.cos(math.radians(pr["theta"]))
         s = np.linspace(-12.0, 14.0, 2601)

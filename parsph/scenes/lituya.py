@@ -94,6 +94,7 @@ Metrics (how they are measured):
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -105,6 +106,11 @@ from parsph.scenes import (
     masses,
     particle_energies,
 )
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from parsph.simulation import Simulation
 
 G = 9.81
 FRONT_DEPTH = 1.0
@@ -155,7 +161,7 @@ class Lituya(BuiltinScene):
         if not 0 < p["slide_slope"] < 90 or not 0 < p["headland_slope"] < 90:
             raise SceneError("params.slide_slope", "slopes must lie in (0, 90) degrees")
 
-    def bed_and_extent(self, p):
+    def bed_and_extent(self, p: dict[str, Any]) -> tuple[str, float, list[tuple[str, Any]]]:
         g = _geometry(p)
         tb = math.tan(math.radians(p["headland_slope"]))
         x_toe = p["width"] - g["H"] / tb
@@ -166,7 +172,7 @@ class Lituya(BuiltinScene):
         bed = f"max(-{g['ts']!r}*x, -{g['H']!r}, -{g['H']!r} + (x - {x_toe!r})*{tb!r})"
         return bed, p["width"] + p["top"] / tb, []
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         self._check(p)
         g = _geometry(p)
         bed, x_right, extra = self.bed_and_extent(p)
@@ -210,7 +216,7 @@ class Lituya(BuiltinScene):
 
     # ------------------------------------------------------------ monitoring
     @staticmethod
-    def front(sim) -> tuple[float, float]:
+    def front(sim: Simulation) -> tuple[float, float]:
         """(x, along-slope speed) of the slide front (largest x at least 1 m deep)."""
         lay = sim.soil
         deep = np.flatnonzero(lay.h >= FRONT_DEPTH)
@@ -224,7 +230,7 @@ class Lituya(BuiltinScene):
         w = sim.seam.max(wf if xf == x else -math.inf)
         return x, w
 
-    def energies(self, sim) -> tuple[float, float]:
+    def energies(self, sim: Simulation) -> tuple[float, float]:
         """(total, kinetic) energy of both layers, J per metre of width
         (:func:`parsph.scenes.particle_energies`)."""
         total = kinetic = 0.0
@@ -236,7 +242,7 @@ class Lituya(BuiltinScene):
             kinetic += float(np.sum(k))
         return sim.seam.sum(total), sim.seam.sum(kinetic)
 
-    def wave(self, sim, x_hi: float) -> tuple[float, float]:
+    def wave(self, sim: Simulation, x_hi: float) -> tuple[float, float]:
         """Highest free surface over wet water in 0 <= x <= x_hi, and the highest run-up."""
         w = sim.water
         eta = sim.surface("water")
@@ -248,7 +254,7 @@ class Lituya(BuiltinScene):
         z = sim.elevation(w.x[up])
         return top, sim.seam.max(float(z.max(initial=-math.inf)))
 
-    def start(self, sim):
+    def start(self, sim: Simulation) -> dict[str, Any]:
         state = super().start(sim)
         p = sim.scene.params
         xf, wf = self.front(sim)
@@ -295,7 +301,7 @@ class Lituya(BuiltinScene):
         """The free surface at x = 885 m (seed Table 2's gauge); collective."""
         return float(sim.sample(np.array([[885.0]]), "water")[0, 0])
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         t0, x0, w0 = state["prev_front"]
         x1, w1 = self.front(sim)
         if state["t_impact"] is None and x0 < 0.0 <= x1:
@@ -333,7 +339,7 @@ class Lituya(BuiltinScene):
         state["e_min"] = min(state["e_min"], e)
         self._keep_profile(sim, state)
 
-    def plot(self, sim, state, out_dir) -> list:
+    def plot(self, sim: Simulation, state: dict[str, Any], out_dir: Path) -> list[Path]:
         """Profiles of both layers and the free surface after impact (seed Fig. 7), at
         the maximum run-up (Fig. 8), and the final state."""
         from parsph.io import plot_profile_1d
@@ -358,7 +364,7 @@ class Lituya(BuiltinScene):
             )
         return paths
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         released = state["e0"] - state["e_min"]
         m = {
             "impact_velocity_mps": state["impact_speed"],
@@ -398,11 +404,11 @@ class LituyaOpen(Lituya):
     open_end = True
     headland = False
 
-    def toe(self, p) -> float:
+    def toe(self, p: dict[str, Any]) -> float:
         tb = math.tan(math.radians(p["headland_slope"]))
         return p["width"] - p["depth"] / tb
 
-    def bed_and_extent(self, p):
+    def bed_and_extent(self, p: dict[str, Any]) -> tuple[str, float, list[tuple[str, Any]]]:
         g = _geometry(p)
         bed = f"max(-{g['ts']!r}*x, -{g['H']!r})"
         x_toe = self.toe(p)
@@ -410,7 +416,7 @@ class LituyaOpen(Lituya):
             return bed, x_toe, [("open", [{"points": [[x_toe]], "level": 0.0}])]
         return bed, x_toe + p["flat_length"], []
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         d = super().scene_dict(p)
         if self.open_end:  # the open end replaces the right wall
             d["walls"] = d["walls"][:1]
@@ -427,7 +433,7 @@ class LituyaOpen(Lituya):
         state.setdefault("gauge_x_series", []).append((sim.t, float(eta[-1])))
         return float(eta[0])
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         m, ref = super().metrics(sim, state)
         series = np.array(state.get("gauge_x_series", []), float).reshape(-1, 2)
         m["gauge_peak_m"] = float(np.nanmax(series[:, 1])) if len(series) else math.nan

@@ -90,15 +90,21 @@ About 10 s (1D), 1-3 min (2D) on a laptop core.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from parsph.scenes import BuiltinScene
 
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from parsph.simulation import Simulation
+
 G = 9.81
 
 
-def volume_budget(sim) -> dict:
+def volume_budget(sim: Simulation) -> dict:
     """Volume in the domain, out and in, and the relative budget error (global)."""
     v_dom = sim.volume("water")
     v_out, v_in = sim.open_volumes("water")
@@ -298,7 +304,7 @@ class Reflection1D(_OpenScene):
     }
     gauge_names = ("G1", "G2")
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         case = p["case"]
         h0 = p["h0"]
         if case == "pulse":
@@ -354,13 +360,13 @@ class Reflection1D(_OpenScene):
         d["params"] = {k: v for k, v in p.items()}
         return d
 
-    def companion(self, p):
+    def companion(self, p: dict[str, Any]) -> dict | None:
         if not p["compare"] or p["case"] == "still":
             return None
         q = dict(p, compare=False, end="wall" if p["case"] == "pulse" else "long")
         return self.scene_dict(q)
 
-    def start(self, sim):
+    def start(self, sim: Simulation) -> dict[str, Any]:
         state = super().start(sim)
         p = state["p"]
         if p["case"] == "pulse":
@@ -368,16 +374,16 @@ class Reflection1D(_OpenScene):
             state["t_split"] = (45.0 - 15.0) / c0
         return state
 
-    def labels(self, p):
+    def labels(self, p: dict[str, Any]) -> dict[str, str]:
         if p["case"] == "bore":
             return {"main": "open end at x = 30 m", "comp": "reference: channel 60 m", "comp2": ""}
         return {"main": "open end", "comp": "wall", "comp2": ""}
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         super().on_step(sim, state)
         self.track_level(sim, state, state["p"]["h0"])
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         p = state["p"]
         m, ref, bud = self.budget_metrics(sim, state)
         t, eta, eta_c = self.series(state)
@@ -454,7 +460,7 @@ class Reflection2D(_OpenScene):
     }
     gauge_names = ("G1",)
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         case, h0 = p["case"], p["h0"]
         hump = f"{h0} + {p['amplitude']}*exp(-((x-XC)**2 + (y-YC)**2)/{p['width']}**2)"
         if case in ("line45", "curved") and p["end"] == "reference":
@@ -604,13 +610,13 @@ class Reflection2D(_OpenScene):
             "params": dict(p),
         }
 
-    def companion(self, p):
+    def companion(self, p: dict[str, Any]) -> dict | None:
         """The reference run (line45, curved): the incident wave alone at the gauge."""
         if p["case"] == "still" or p["end"] == "reference":
             return None
         return self.scene_dict(dict(p, end="reference"))
 
-    def second_companion(self, p):
+    def second_companion(self, p: dict[str, Any]) -> dict | None:
         """The wall case (line45, ``params.wall_case``): the line as a wall.
 
         Not for ``curved``: mirror images across a curved rim of a Cartesian lattice
@@ -622,7 +628,7 @@ class Reflection2D(_OpenScene):
             return None
         return self.scene_dict(dict(p, end="wall"))
 
-    def start(self, sim):
+    def start(self, sim: Simulation) -> dict[str, Any]:
         state = super().start(sim)
         p = state["p"]
         state["level0"] = p["h0"] if p["case"] != "still" else 0.5
@@ -633,7 +639,7 @@ class Reflection2D(_OpenScene):
             state["t_split"] = 8.0 / c0
         return state
 
-    def labels(self, p):
+    def labels(self, p: dict[str, Any]) -> dict[str, str]:
         return {
             "main": "open line" if p["end"] == "open" else p["end"],
             "comp": "reference: walls far away (incident wave alone)",
@@ -641,11 +647,11 @@ class Reflection2D(_OpenScene):
         }
 
     @staticmethod
-    def wall_sum(p) -> float:
+    def wall_sum(p: dict[str, Any]) -> float:
         """The wall case's 45 deg wall is x + y = this (half a diagonal row inside 20)."""
         return 20.0 - 0.5 * p["spacing"]
 
-    def companion_points(self, p) -> list:
+    def companion_points(self, p: dict[str, Any]) -> list:
         """line45: the mirror image of the gauge (8.5, 8.5) in the wall case's wall, where
         the reference records what a wall sends back by the method of images."""
         if p["case"] != "line45" or p["end"] == "reference":
@@ -653,11 +659,11 @@ class Reflection2D(_OpenScene):
         c = self.wall_sum(p) - 8.5
         return [(c, c)]
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         super().on_step(sim, state)
         self.track_level(sim, state, 0.5)
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         p = state["p"]
         m, ref, bud = self.budget_metrics(sim, state)
         t, eta, eta_c = self.series(state)
@@ -709,10 +715,10 @@ class InflowChannel(_OpenScene):
     }
     gauge_names = ("G1",)
 
-    def normal_depth(self, p) -> float:
+    def normal_depth(self, p: dict[str, Any]) -> float:
         return (p["discharge"] * p["manning"] / math.sqrt(p["slope"])) ** 0.6
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         L = p["length"]
         return {
             "scene": {"name": self.name, "dim": 1, "t_end": p["t_end"]},
@@ -728,7 +734,7 @@ class InflowChannel(_OpenScene):
             "params": dict(p),
         }
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         if not state["gauges"]:
             return
         s = sim.sample(np.asarray(state["gauges"], float))[0]
@@ -737,7 +743,7 @@ class InflowChannel(_OpenScene):
         state.setdefault("q", []).append(s[1] * s[2] if np.isfinite(s[1]) else np.nan)
         state.setdefault("h", []).append(s[1])
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         p = state["p"]
         bud = volume_budget(sim)
         t = np.asarray(state["t"])
@@ -762,7 +768,7 @@ class InflowChannel(_OpenScene):
         }
         return m, ref
 
-    def plot(self, sim, state, out_dir):
+    def plot(self, sim: Simulation, state: dict[str, Any], out_dir: Path) -> list[Path]:
         return BuiltinScene.plot(self, sim, state, out_dir)
 
 

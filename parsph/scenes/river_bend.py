@@ -28,10 +28,14 @@ About 10 s on a laptop core at the default spacing.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from parsph.scenes import BuiltinScene, masses
+
+if TYPE_CHECKING:
+    from parsph.simulation import Simulation
 
 
 def _arc(r: float, t0: float, t1: float, n: int) -> list[list[float]]:
@@ -53,7 +57,7 @@ class RiverBend(BuiltinScene):
         "segments": 24,
     }
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         q = math.pi / 2
         n = int(p["segments"])
         r_in, r_out = p["r_in"], p["r_out"]
@@ -82,7 +86,7 @@ class RiverBend(BuiltinScene):
             "params": {"centre_line": np.ravel(_arc(mid, -0.1, q + 0.1, 2 * n)).tolist()},
         }
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         lay = sim.soil
         deep = lay.h >= 1e-3
         theta = np.degrees(np.arctan2(lay.x[deep, 1], lay.x[deep, 0]))

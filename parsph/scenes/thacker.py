@@ -18,10 +18,15 @@ mean depth (must be <= 0.05).  About 20 s on a laptop core at the default 0.02 m
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from parsph import exact
 from parsph.scenes import BuiltinScene, l1_rel, mass_rel_change
+
+if TYPE_CHECKING:
+    from parsph.simulation import Simulation
 
 A, H0, ETA = 1.0, 0.1, 0.5
 
@@ -31,7 +36,7 @@ class Thacker(BuiltinScene):
     summary = "planar surface oscillating in a paraboloid (2D, moving shoreline), one period"
     defaults = {"spacing": 0.02, "periods": 1.0}
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         om = np.sqrt(2 * 9.81 * H0) / A
         bed = f"-{H0}*(1 - ((x-2)**2 + (y-2)**2)/{A}**2)"
         surf0 = f"{ETA * H0 / A**2}*(2*(x-2) - {ETA})"
@@ -55,7 +60,7 @@ class Thacker(BuiltinScene):
             "gauges": [{"name": "centre", "position": [2.0, 2.0]}],
         }
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         lay = sim.water
         surf, he, _, _ = exact.thacker_planar(lay.x[:, 0], lay.x[:, 1], sim.t, A, H0, ETA)
         area = lay.V / lay.h
