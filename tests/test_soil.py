@@ -314,7 +314,7 @@ def test_each_scene_runs_only_its_operators(tmp_path):
 @pytest.mark.xfail(
     strict=True,
     reason="measured (absorbing right end at 10 m) runout 4.63 m (+10.7 %) and wave height "
-    "0.426 m (-2.9 %; -0.55 % at water spacing 0.0025 m, test below) against Bouchut et al. "
+    "0.426 m (-2.9 %; -2.2 % at water spacing 0.0025 m, test below) against Bouchut et al. "
     "4.18 m / 0.439 m; the same equations on a grid converge to 5.27 m "
     "(benchmarks/fv_bouchut.py); see CHANGELOG 'Known gaps'",
 )
@@ -328,19 +328,20 @@ def test_bouchut_lake_table_1():
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured: 0.4310 m (-1.8 %) with numerics.sparse_fill (0.4353 m, -0.84 %, "
-    "without it), 0.4305 m at 0.00125 m: with the fill the wave converges near 0.430 m; "
-    "see CHANGELOG",
+    reason="measured 0.4291 m (-2.2 %; the leading crest at x = 9.06 m); the crest near "
+    "x = 7.8 m is converged at 0.4266 m, the leading one 0.4305 m at 0.00125 m; see CHANGELOG",
 )
 def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
     """Table 1's wave height, 0.439 m within 1 %, at a water spacing of 0.0025 m (soil at
     the seed's 0.0033 m).  At 0.02 / 0.01 / 0.005 / 0.0025 / 0.00125 m the crest at
     3 s was 0.4271 / 0.4308 / 0.4331 / 0.4353 / 0.4367 m before ``numerics.sparse_fill``
-    (README validation table); with it 0.4262 m at 0.02 m and 0.4310 m at 0.0025 m
-    (2026-12-22; 0.4366 m was quoted for it by mistake on 2026-12-21) and 0.4305 m at
-    0.00125 m (583 s; 0.4275 m with the soil at 0.00165 m too): the seed's water
-    spacing, 0.02 m, is too coarse for the wave, while the runout does not move with the
-    water (4.52-4.53 m at every spacing before the fill; the test above)."""
+    (README validation table); now (with it and with the water's load fading at its
+    edge) 0.4262 / 0.4264 / 0.4270 / 0.4291 / 0.4339 m.  Of the two crests at 3 s the
+    one near x = 7.8 m is converged (0.4266 m), the leading one near x = 9 m grows
+    slowly with resolution (0.4210 m at 0.02 m to 0.4305 m at 0.00125 m), and at
+    0.00125 m the highest water is over the deposit at the shoreline (the 0.4310 m
+    quoted at 0.0025 m before the fade was that water too; CHANGELOG).  The runout
+    does not move with the water (4.62-4.63 m at 0.02, 0.0025 and 0.00125 m)."""
     _, m, _ = simulate("bouchut-lake", **{"params.water_spacing": 0.0025, "params.t_end": 3.0})
     assert m["mass_rel_change"]["water"] <= 1e-12
     assert abs(m["max_wave_height_3s_m"] - 0.439) <= 0.01 * 0.439
