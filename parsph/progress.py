@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import TextIO
 
 
 class Progress:
@@ -13,7 +14,13 @@ class Progress:
     log line is printed every ``log_every`` wall seconds (batch logs).
     """
 
-    def __init__(self, t_end: float, enabled: bool = True, stream=None, log_every: float = 30.0):
+    def __init__(
+        self,
+        t_end: float,
+        enabled: bool = True,
+        stream: TextIO | None = None,
+        log_every: float = 30.0,
+    ) -> None:
         self.t_end = t_end
         self.stream = stream or sys.stdout
         self.enabled = enabled
@@ -21,29 +28,47 @@ class Progress:
         self.log_every = log_every
         self.start = time.perf_counter()
         self.last = -1e9
+        #: (simulated, wall) time of the first update: the ETA is the pace since then,
+        #: so neither the first step's Numba compilation nor a restart's start time
+        #: (simulated time already done) enters it
+        self.first: tuple[float, float] | None = None
 
     def update(self, t: float, dt: float, particles: int, steps: int, force: bool = False) -> None:
+        """Show the state after a step (at most every 0.2 s on a terminal, else every
+        ``log_every`` s; ``force``: now).  The ETA is the remaining simulated time at
+        the pace since the first update, unknown (``?``) until that has advanced."""
         if not self.enabled:
             return
         now = time.perf_counter()
+        if self.first is None:
+            self.first = (t, now)
         if not force and now - self.last < (0.2 if self.tty else self.log_every):
             return
         self.last = now
         frac = min(t / self.t_end, 1.0) if self.t_end > 0 else 1.0
         wall = now - self.start
-        eta = wall * (1 - frac) / frac if frac > 0 else float("nan")
+        eta = self.eta(t, now)
         if self.tty:
             bar = "#" * int(30 * frac)
             self.stream.write(
                 f"\r[{bar:<30}] t={t:9.4g}/{self.t_end:.4g} s  dt={dt:.3g} s  "
-                f"n={particles}  step {steps}  ETA {eta:6.1f} s "
+                f"n={particles}  step {steps}  ETA {eta:>6s} s "
             )
         else:
             self.stream.write(
                 f"parsph: t={t:.6g}/{self.t_end:.6g} s ({100 * frac:5.1f} %) dt={dt:.4g} s "
-                f"particles={particles} steps={steps} wall={wall:.1f} s eta={eta:.1f} s\n"
+                f"particles={particles} steps={steps} wall={wall:.1f} s eta={eta} s\n"
             )
         self.stream.flush()
+
+    def eta(self, t: float, now: float) -> str:
+        """Remaining wall time (s, formatted) at the pace since the first update."""
+        t0, w0 = self.first if self.first is not None else (t, now)
+        if t >= self.t_end:
+            return "0.0"
+        if not t > t0 or not now > w0:
+            return "?"
+        return f"{(now - w0) * (self.t_end - t) / (t - t0):.1f}"
 
     def note(self, text: str) -> None:
         """A line of its own (e.g. a checkpoint written), between progress updates."""
@@ -53,6 +78,7 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
+        """End the terminal line."""
         if self.tty:
             self.stream.write("\n")
             self.stream.flush()
