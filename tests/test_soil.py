@@ -339,8 +339,9 @@ def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
     edge) 0.4262 / 0.4264 / 0.4270 / 0.4291 / 0.4339 m.  Of the two crests at 3 s the
     one near x = 7.8 m is converged (0.4266 m), the leading one near x = 9 m grows
     slowly with resolution (0.4210 m at 0.02 m to 0.4305 m at 0.00125 m), and at
-    0.00125 m the highest water is over the deposit at the shoreline (the 0.4310 m
-    quoted at 0.0025 m before the fade was that water too; CHANGELOG).  The runout
+    0.00125 m the highest is one particle of a pair over the deposit at the shoreline
+    (0.4339 m, its partner 0.3846 m; the 0.4310 m quoted at 0.0025 m before the fade
+    was a shoreline particle too; CHANGELOG).  The runout
     does not move with the water (4.62-4.63 m at 0.02, 0.0025 and 0.00125 m)."""
     _, m, _ = simulate("bouchut-lake", **{"params.water_spacing": 0.0025, "params.t_end": 3.0})
     assert m["mass_rel_change"]["water"] <= 1e-12

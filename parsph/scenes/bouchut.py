@@ -36,7 +36,10 @@ Metrics (definitions; the seed does not state them):
   around 3 s); reference 0.439 m, within 1 %.  Water above the still-water
   shoreline is run-up on the beach, not the wave: at water spacings of
   0.0025 m and finer a film 2 mm deep at x = 2.7 m is the highest water
-  there (0.485 m at 3 s), while the crest is at x = 9 m;
+  there (0.485 m at 3 s), while the crest is at x = 9 m.  The highest particle
+  is taken, not a surface interpolated over the kernels, so particle noise
+  counts: at 0.00125 m one of two water particles at the same x = 3.17 m over
+  the deposit stands at 0.434 m, its partner at 0.385 m (CHANGELOG);
   ``wave_rel_error`` is :math:`|\\eta_{max} - 0.439| / 0.439`.
 * ``non_hyperbolic_volume_max``, ``t_non_hyperbolic_volume_max_s`` and
   ``interface_growth_max_mps``: where the two-layer system is not hyperbolic
