@@ -301,6 +301,23 @@ def test_restart_equivalence_two_layers(tmp_path):
         assert h5.attrs["writer"] == "root"
 
 
+def test_restart_inside_the_lake_wave_window(tmp_path):
+    """``bouchut-lake``'s interpolated surface is sampled over the last steps before
+    3 s and interpolated to 3 s at the step that crosses it: stopped one step before
+    that, the restarted run gives the same metrics, so the sample before 3 s was
+    checkpointed."""
+    case = (LAKE[0], {**LAKE[1], "params.t_end": "3.0", "output.maxima": "false"})
+    full = _run(case, tmp_path / "full")
+    wave = full["metrics"]["max_wave_height_3s_smooth_m"]
+    assert math.isfinite(wave) and 0.4 < wave < 0.5
+    stopped = _run(case, tmp_path / "cut", stop=StopAfter(full["steps"] - 1))
+    assert stopped["status"] == "checkpointed"
+    ck = find_good_checkpoint(tmp_path / "cut")
+    assert ck.run["scene_state"]["prev_smooth"] is not None  # inside the window
+    again = _restart(ck.path, tmp_path / "again")
+    assert again["metrics"] == full["metrics"] and again["steps"] == full["steps"]
+
+
 def test_interrupted_run_restarts_bitwise(tmp_path):
     """A water scene with snapshots: stopped after 37 steps (status checkpointed, outputs
     clipped at output times) then restarted to the end equals the run to the end."""

@@ -41,6 +41,10 @@ Metrics (definitions; the seed does not state them):
   counts: at 0.00125 m one of two water particles at the same x = 3.17 m over
   the deposit stands at 0.434 m, its partner at 0.385 m (CHANGELOG);
   ``wave_rel_error`` is :math:`|\\eta_{max} - 0.439| / 0.439`.
+* ``max_wave_height_3s_smooth_m`` (reported, not asserted): the same, of the
+  surface interpolated over the kernels (:meth:`parsph.simulation.Simulation.sample`,
+  Shepard) every 5 mm on x >= 3 m, sampled over the last three steps before 3 s
+  and taken linear in time to 3 s: a single particle's noise does not set it.
 * ``non_hyperbolic_volume_max``, ``t_non_hyperbolic_volume_max_s`` and
   ``interface_growth_max_mps``: where the two-layer system is not hyperbolic
   (:func:`parsph.scenes.hyperbolicity_start`; reported, not asserted).
@@ -67,6 +71,7 @@ if TYPE_CHECKING:
 COS2 = 1.0 / (1.0 + 0.2**2)  # cos^2 of the 1:5 slope (11.31 deg)
 SHORE = 3.0  # m, the still-water shoreline: b(3) = 0.4
 FRONT_DEPTH = 1e-3
+PROFILE_DX = 0.005  # m, where the interpolated surface is sampled
 RUNOUT_REF = 4.18  # m, Bouchut et al. 2008 (seed Table 1)
 WAVE_REF = 0.439  # m, the same
 
@@ -130,6 +135,8 @@ class BouchutLake(BuiltinScene):
             front0=self.front(sim),
             wave3=None,
             prev=(sim.t, self._eta_max(sim)),
+            wave3_smooth=None,
+            prev_smooth=None,
             hyperbolicity=hyperbolicity_start(sim),
         )
         return state
@@ -140,12 +147,31 @@ class BouchutLake(BuiltinScene):
         lake = sim.water.x[:, 0] >= SHORE
         return sim.seam.max(float(sim.surface("water")[lake].max(initial=-math.inf)))
 
+    @staticmethod
+    def _eta_max_smooth(sim) -> float:
+        """Highest free surface over the lake, interpolated over the kernels
+        (:meth:`Simulation.sample`, Shepard) every ``PROFILE_DX`` on x >= ``SHORE``.
+        Collective."""
+        xs = np.arange(SHORE, sim.extent[0][1] + 0.5 * PROFILE_DX, PROFILE_DX)
+        eta = sim.sample(xs[:, None], "water")[:, 0]
+        return float(np.nanmax(eta)) if np.isfinite(eta).any() else -math.inf
+
     def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         t0, e0 = state["prev"]
         e1 = self._eta_max(sim)
         if state["wave3"] is None and t0 < 3.0 <= sim.t:
             state["wave3"] = e0 + (e1 - e0) * (3.0 - t0) / (sim.t - t0)
         state["prev"] = (sim.t, e1)
+        # the same, of the interpolated surface: sampled only over the last few
+        # steps before 3 s (the same on every rank: t and dt are global)
+        if state["wave3_smooth"] is None and sim.t >= 3.0 - 3.0 * sim.dt:
+            s1 = self._eta_max_smooth(sim)
+            prev = state["prev_smooth"]
+            if sim.t >= 3.0 and prev is not None and prev[0] == t0 < 3.0:
+                state["wave3_smooth"] = prev[1] + (s1 - prev[1]) * (3.0 - t0) / (sim.t - t0)
+            elif sim.t >= 3.0:
+                state["wave3_smooth"] = math.nan  # the step before 3 s was not sampled
+            state["prev_smooth"] = (sim.t, s1)
         hyperbolicity_update(sim, state["hyperbolicity"])
 
     def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
@@ -168,4 +194,6 @@ class BouchutLake(BuiltinScene):
             m["max_wave_height_3s_m"] = state["wave3"]
             m["wave_rel_error"] = abs(state["wave3"] - WAVE_REF) / WAVE_REF
             ref["max_wave_height_3s_m"] = {"value": WAVE_REF, "rel_tol": 0.01}
+        if state.get("wave3_smooth") is not None:  # reported, not asserted
+            m["max_wave_height_3s_smooth_m"] = state["wave3_smooth"]
         return m, ref
