@@ -67,6 +67,12 @@ def _add_run_control(r: argparse.ArgumentParser) -> None:
         help="Numba threads per rank (default: NUMBA_NUM_THREADS or 1)",
     )
     r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace what an earlier run left in the output folder (without it, a run "
+        "refuses a folder that holds another run)",
+    )
     c = r.add_argument_group("checkpoints (written to OUT/checkpoints)")
     c.add_argument(
         "--checkpoint-every-steps",
@@ -205,6 +211,7 @@ def _run(args) -> int:
         resolve,
         resolve_checkpoint,
         run,
+        run_folder,
         scene_differences,
     )
 
@@ -218,17 +225,27 @@ def _run(args) -> int:
             writer=args.checkpoint_writer,
         )
         choose_writer(seam, policy.writer)  # an unavailable writer is an error now, not later
+        if args.walltime is not None and args.walltime <= args.walltime_margin:
+            raise SceneError(
+                "--walltime",
+                f"{args.walltime:g} s leaves no time to run: the run stops "
+                f"--walltime-margin = {args.walltime_margin:g} s before it",
+            )
         clock = WallClock(args.walltime, args.walltime_margin, start=_STARTED)
         if args.command == "restart":
             restart = load_checkpoint(args.checkpoint, seam)
             if restart is None:
                 raise CheckpointError(f"no checkpoint in {args.checkpoint}")
             resolved = resolve_checkpoint(restart, args.until)
-            out = args.out or _run_folder(restart.path)
+            out = args.out or run_folder(restart.path)
+            remove = _check_restart_folder(out, restart, args.overwrite)
         else:
             resolved = resolve(args.scene, parse_set_args(args.sets))
             out = args.out or Path("runs") / resolved.scene.name
-            if args.resume:
+            remove = []
+            if not args.resume:
+                remove = _check_fresh_folder(out, args.overwrite)
+            else:
                 restart = load_checkpoint(out, seam)
                 if restart is not None:
                     stored = resolve_checkpoint(restart).scene
@@ -241,7 +258,7 @@ def _run(args) -> int:
                             "built-in scene's through --set scene.t_end=T); use 'parsph "
                             "restart' or another --out"
                         )
-                done = _completed_to(out, resolved.scene)
+                done = _completed_to(out, resolved.scene, resolved.base_dir)
                 if done is not None:
                     if seam.is_root:
                         print(
@@ -253,8 +270,11 @@ def _run(args) -> int:
                     return 0
                 if restart is not None:
                     resolved = resolve_checkpoint(restart, resolved.scene.t_end, "scene.t_end")
-                elif seam.is_root:
-                    print(f"parsph: no checkpoint in {out}, starting at t = 0", file=sys.stderr)
+                else:
+                    again = args.overwrite or _same_scene(out, resolved.scene, resolved.base_dir)
+                    remove = _check_fresh_folder(out, again, "and no checkpoint")
+                    if seam.is_root:
+                        print(f"parsph: no checkpoint in {out}, starting at t = 0", file=sys.stderr)
         for folder in (out, *out.parents):  # the first that exists must be a folder
             if folder.exists():
                 if not folder.is_dir():
@@ -263,6 +283,7 @@ def _run(args) -> int:
         from parsph.simulation import check_ranks
 
         check_ranks(resolved.scene, seam.size)  # every rank decides alike: no abort needed
+        _prepare_folder(seam, out, remove)
     except (SceneError, ValueError, CheckpointError) as err:
         return _error(seam, err)
     if restart is not None and seam.is_root:
@@ -315,10 +336,16 @@ def _run(args) -> int:
     return 0 if summary["status"] in ("completed", "checkpointed") else 1
 
 
-def _completed_to(out: Path, scene) -> float | None:
-    """The time to which ``out/summary.json`` says a run of ``scene`` (by name)
-    completed, if that is its end time or later; else None."""
+def _completed_to(out: Path, scene, base_dir: Path | None = None) -> float | None:
+    """The time to which ``out/summary.json`` says a run of ``scene`` completed, if
+    that is its end time or later; else None.  The run's ``scene.toml`` must give the
+    same scene, its end time aside (raises :class:`CheckpointError` if not)."""
     import json
+
+    from parsph.io.checkpoint import CheckpointError
+    from parsph.run import scene_differences
+    from parsph.scene import SceneError
+    from parsph.scene_io import load_scene
 
     try:
         summary = json.loads((Path(out) / "summary.json").read_text())
@@ -328,17 +355,99 @@ def _completed_to(out: Path, scene) -> float | None:
         return None
     t = summary.get("t_end")
     ok = summary.get("scene") == scene.name and isinstance(t, (int, float)) and t >= scene.t_end
-    return float(t) if ok else None
+    if not ok:
+        return None
+    record = Path(out) / "scene.toml"
+    if record.exists():  # runs before 0.1.0's scene.toml have none
+        try:
+            stored = load_scene(record.read_text(), base_dir=base_dir)
+            differ = scene_differences(stored, scene)
+        except SceneError as err:
+            differ = [f"(its scene.toml: {err})"]
+        if differ:
+            raise CheckpointError(
+                f"{out} holds a completed run of a different scene than this one with "
+                f"these --set values (they differ in {', '.join(differ)}); use another "
+                "--out, or --overwrite without --resume to run it again there"
+            )
+    return float(t)
 
 
-def _run_folder(checkpoint: Path) -> Path:
-    """The run folder of a checkpoint file or folder (the parent of ``checkpoints/``)."""
-    from parsph.io.checkpoint import FOLDER
+def _same_scene(out: Path, scene, base_dir: Path | None = None) -> bool:
+    """Whether ``out/scene.toml`` gives ``scene`` (its end time aside): the folder holds
+    an attempt at this same run (one that ended before its first checkpoint, say)."""
+    from parsph.run import scene_differences
+    from parsph.scene import SceneError
+    from parsph.scene_io import load_scene
 
-    p = Path(checkpoint)
-    if p.is_file():
-        p = p.parent
-    return p.parent if p.name == FOLDER else p
+    try:
+        stored = load_scene((Path(out) / "scene.toml").read_text(), base_dir=base_dir)
+        return not scene_differences(stored, scene)
+    except (OSError, SceneError):
+        return False
+
+
+def _check_fresh_folder(out: Path, overwrite: bool, why: str = "") -> list[Path]:
+    """A run starting at t = 0 in ``out``: refuse a folder that holds an earlier run
+    (:func:`parsph.run.previous_run`) unless ``overwrite``; what to remove first."""
+    from parsph.run import previous_run, run_outputs
+    from parsph.scene import SceneError
+
+    found = previous_run(out)
+    if found and not overwrite:
+        raise SceneError(
+            "--out",
+            f"{out} holds an earlier run ({', '.join(found)}) {why}".rstrip()
+            + "; --resume continues it from its newest checkpoint, --overwrite replaces "
+            "it, or choose another --out",
+        )
+    return run_outputs(out) if overwrite else []
+
+
+def _check_restart_folder(out: Path, ck, overwrite: bool) -> list[Path]:
+    """``parsph restart`` into ``out``; what to remove first.  Into the checkpoint's own
+    run folder no checkpoint of a later step may be there (the run would go on beside
+    another future of itself, and keeping the last K would delete the new ones); into
+    another folder, that must not hold an earlier run.  ``overwrite`` removes either."""
+    from parsph.io.checkpoint import list_checkpoints
+    from parsph.run import run_folder
+    from parsph.scene import SceneError
+
+    if Path(out).resolve() != run_folder(ck.path).resolve():
+        return _check_fresh_folder(out, overwrite)
+    later = [p for p in list_checkpoints(Path(out) / "checkpoints") if _step(p) > ck.step]
+    if later and not overwrite:
+        raise SceneError(
+            "--out",
+            f"{out} holds checkpoints written after {ck.path.name} ({later[0].name} "
+            f"to {later[-1].name}): restart into another --out, or --overwrite to "
+            "delete them",
+        )
+    return later
+
+
+def _step(path: Path) -> int:
+    """The step in a checkpoint's file name (``ckpt_NNNNNNNN.h5``)."""
+    return int(path.stem.split("_")[-1])
+
+
+def _prepare_folder(seam, out: Path, remove: list[Path]) -> None:
+    """Rank 0 removes ``remove`` (what ``--overwrite`` replaces) and creates ``out``;
+    an error is every rank's."""
+    from parsph.run import clear_run
+    from parsph.scene import SceneError
+
+    problem = None
+    if seam.is_root:
+        try:
+            clear_run(remove)
+            Path(out).mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            problem = f"cannot prepare {out}: {err.strerror or err}"
+    if seam.size > 1:
+        problem = seam.bcast(problem)
+    if problem is not None:
+        raise SceneError("--out", problem)
 
 
 if __name__ == "__main__":

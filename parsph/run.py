@@ -3,12 +3,17 @@
 Output folder layout (``--out DIR``, default ``runs/<scene>``)::
 
     summary.json          the run's interface (README, "Outputs")
+    scene.toml            the scene the run was started or continued with (its tables)
     snapshots/snap_NNNNN.h5   particle snapshots (every ``output.every`` s, and the end)
     particles_water.pvd + vtk/   VTK series for ParaView (``output.vtk = true``)
     gauges.csv            gauge time series (eta, h, velocity)
     profile.png / map.png (+ map_soil.png)   plots of the final state
     failure.h5            diagnostic snapshot when a run fails
     checkpoints/ckpt_NNNNNNNN.h5  restart files (``parsph restart``, ``--resume``)
+
+A folder holds one run: :func:`previous_run` tells what an earlier run left there,
+:func:`run_outputs` lists what it wrote, :func:`clear_run` removes that
+(``parsph run --overwrite``).
 """
 
 from __future__ import annotations
@@ -94,6 +99,7 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
         pset = {k[len("params.") :]: v for k, v in overrides.items() if k.startswith("params.")}
         rest = {k: v for k, v in overrides.items() if not k.startswith("params.")}
         p = b.params(parse_overrides(pset))
+        _check_companion_overrides(ref, b, p, rest)
         scene = scene_from_dict(b.scene_dict(p), overrides=rest)
         import dataclasses
 
@@ -115,6 +121,25 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     scene = load_scene(path, overrides=overrides, base_dir=path.parent)
     check_runtime(scene)
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
+
+
+def _check_companion_overrides(ref: str, b: BuiltinScene, p: dict, rest: dict) -> None:
+    """A scene measured against a companion run (the reflection scenes) builds that run
+    from its parameters alone: a ``--set`` on another scene field would change the
+    run but not what it is compared with, so it is refused (output fields and the end
+    time aside)."""
+    runs = [getattr(b, k, lambda p: None)(p) for k in ("companion", "second_companion")]
+    if all(c is None for c in runs):
+        return
+    for key in rest:
+        if not (key.startswith("output.") or key == "scene.t_end"):
+            alone = "params.compare=false" if "compare" in p else "params.end=reference"
+            raise SceneError(
+                key,
+                f"'{ref}' is compared with a run built from its params alone, which would "
+                f"not see this setting; use its params (e.g. params.spacing), or run it "
+                f"without the comparison ({alone})",
+            )
 
 
 def input_files(scene: Scene, base_dir: Path | str | None = None) -> dict[str, Path]:
@@ -139,6 +164,60 @@ def _file_sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+#: What a run writes into its folder (the module docstring's layout), as glob patterns:
+#: what :func:`previous_run` looks for and :func:`clear_run` removes.
+RUN_OUTPUTS = (
+    "summary.json",
+    "scene.toml",
+    "snapshots",
+    "checkpoints",
+    "vtk",
+    "*.pvd",
+    "gauges.csv",
+    "maxima",
+    "failure.h5",
+    "*.png",
+)
+
+
+def previous_run(out_dir: Path | str) -> list[str]:
+    """The outputs of an earlier run that ``out_dir`` holds (names, sorted), empty if
+    none: any of :data:`RUN_OUTPUTS` but the plots, and empty folders aside."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return []
+    found = []
+    for pattern in RUN_OUTPUTS[:-1]:
+        for path in out_dir.glob(pattern):
+            if not path.is_dir() or any(path.iterdir()):
+                found.append(path.name)
+    return sorted(found)
+
+
+def run_outputs(out_dir: Path | str) -> list[Path]:
+    """The files and folders of :data:`RUN_OUTPUTS` in ``out_dir``."""
+    return [path for pattern in RUN_OUTPUTS for path in sorted(Path(out_dir).glob(pattern))]
+
+
+def clear_run(paths: list[Path]) -> None:
+    """Remove ``paths`` (files, or folders with what they hold): an earlier run's
+    outputs, :func:`run_outputs` (``parsph run --overwrite``)."""
+    import shutil
+
+    for path in paths:
+        shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+
+
+def run_folder(checkpoint: Path | str) -> Path:
+    """The run folder of a checkpoint file or folder (the parent of ``checkpoints/``)."""
+    from parsph.io.checkpoint import FOLDER
+
+    p = Path(checkpoint)
+    if p.is_file():
+        p = p.parent
+    return p.parent if p.name == FOLDER else p
 
 
 def scene_record(resolved: Resolved) -> dict:
@@ -324,15 +403,17 @@ def run(
         # every rank holds every particle (replicated seam); a domain decomposition
         # keeps its own share here
         sim.restore_state(restart.simulation, restart.layers)
+    ck_record = scene_record(resolved)
     root = seam.is_root
     if root:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "snapshots").mkdir(exist_ok=True)
+        (out_dir / "scene.toml").write_text(ck_record["text"])
     out = scene.output
     gauges = [g.position for g in scene.gauges]
     rec = (
         GaugeRecorder([g.name for g in scene.gauges], ["eta", "h"] + ["u", "v"][: scene.dim])
-        if gauges
+        if gauges and out.gauges
         else None
     )
     vtk = VtkSeries(out_dir) if (out.vtk and root) else None
@@ -341,7 +422,6 @@ def run(
         coarsest = max(lay.spacing for lay in (scene.water, scene.soil) if lay is not None)
         maxima = Maxima(sim.extent, out.maxima_cell or coarsest, list(sim.layers))
     snap_index = 0
-    ck_record = scene_record(resolved)
     wall_before, segments = 0.0, 1
     next_ck_time = policy.every_time if policy.every_time > 0 else np.inf
     wall_last_ck = time.perf_counter()
@@ -416,7 +496,15 @@ def run(
         if rec is not None and rr["gauges"] is not None:
             rec = GaugeRecorder.from_state(rr["gauges"])
         if vtk is not None and rr["vtk"] is not None:
-            vtk.restore(rr["vtk"])
+            source = run_folder(restart.path)
+            missing = vtk.restore(rr["vtk"], source=source)
+            if missing:
+                print(
+                    f"parsph: warning: {len(missing)} VTK frame(s) of the run before the "
+                    f"restart are in neither {source} nor {out_dir} (first: {missing[0]}); "
+                    "the .pvd collections list them all the same",
+                    file=sys.stderr,
+                )
         if maxima is not None and rr.get("maxima") is not None:
             maxima.restore(rr["maxima"])
     else:
@@ -430,12 +518,15 @@ def run(
     watch = stop is not None or (clock is not None and clock.limit_s is not None)
     try:
         while sim.t < scene.t_end:
-            sim.step(min(next_out, scene.t_end))
+            # an output time within rounding of the end is the end: no extra snapshot
+            # and no step of 1e-16 s between the two
+            near_end = scene.t_end - next_out <= 1e-9 * out.every
+            sim.step(scene.t_end if near_end else min(next_out, scene.t_end))
             b.on_step(sim, state)
             sample()
             if sim.t >= next_out and sim.t < scene.t_end:
                 write_output()
-                next_out += out.every
+                next_out = snap_index * out.every  # k * every, not a sum of roundings
             bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps)
             if clock is not None:
                 clock.step_done()

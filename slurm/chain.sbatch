@@ -8,7 +8,9 @@
 # chain goes on even if this job is killed.  300 s before the limit SLURM sends
 # SIGUSR1 (--signal=B:USR1@300); the run checkpoints and stops ("checkpointed").
 # When OUT/summary.json says "completed" the job cancels its successor; "failed"
-# cancels it too and the chain stops with an error.  At most CHAIN_MAX jobs (20).
+# cancels it too and the chain stops with an error, as does an exit status of 2 (parsph
+# refused its input or the output folder: the error is in the job's log).  At most
+# CHAIN_MAX jobs (20).
 #
 # Environment: as slurm/run.sbatch (SCENE, OUT, PARSPH, PARSPH_ARGS), plus
 # CHAIN_MAX, CHAIN_SCRIPT (this file, default $0) and CHAIN_INDEX (set by the chain).
@@ -71,6 +73,10 @@ done
 
 s=$(status)
 echo "parsph chain: run exited with $rc, status $s"
+if [ "$rc" -eq 2 ]; then  # parsph refused its input: every successor would too
+    [ -n "$next" ] && scancel "$next"
+    exit 2
+fi
 case "$s" in
     completed | failed)
         [ -n "$next" ] && scancel "$next"

@@ -177,6 +177,190 @@ def test_out_that_is_a_file_is_an_error(tmp_path, capsys):
     assert afile.read_text() == "mine"
 
 
+def test_out_that_cannot_be_created_is_an_error(capsys):
+    """/proc takes no new folders, not even root's: one message, no traceback."""
+    assert main(["run", "dam-break-dry", "--out", "/proc/parsph-test-run", "--quiet"]) == 2
+    assert "cannot prepare /proc/parsph-test-run" in capsys.readouterr().err
+
+
+def test_walltime_within_its_margin_is_an_error(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "dam-break-dry", "--out", str(out), "--walltime", "00:00:30"]) == 2
+    assert "30 s leaves no time to run" in capsys.readouterr().err
+    assert not out.exists()
+
+
+FAST = ["--quiet", "--set", "water.spacing=0.1", "--set", "scene.t_end=0.3"]
+
+
+def test_a_run_refuses_a_folder_holding_another_run(tmp_path, capsys):
+    """Without --resume or --overwrite a new run leaves an earlier run's folder alone;
+    --overwrite replaces the earlier run's outputs and nothing else."""
+    out = tmp_path / "r"
+    every = ["--set", "output.every=0.05", "--checkpoint-every-steps", "5"]
+    assert main(["run", "dam-break-dry", "--out", str(out), *FAST, *every]) == 0
+    (out / "notes.txt").write_text("mine")
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert len(list((out / "snapshots").glob("*.h5"))) > 3
+    again = ["run", "dam-break-dry", "--out", str(out), *FAST, "--set", "water.spacing=0.05"]
+    assert main(again) == 2
+    err = capsys.readouterr().err
+    assert f"{out} holds an earlier run (" in err
+    listed = err.split("earlier run (")[1].split(")")[0].split(", ")
+    assert {"checkpoints", "scene.toml", "snapshots", "summary.json"} <= set(listed)
+    assert "--resume continues it" in err and "--overwrite replaces it" in err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert main([*again, "--overwrite"]) == 0
+    assert (out / "notes.txt").read_text() == "mine"
+    assert not (out / "checkpoints").exists()  # the new run wrote none
+    assert [p.name for p in (out / "snapshots").glob("*.h5")] == ["snap_00000.h5"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["particles"] == {"water": 200}
+    assert "spacing = 0.05" in (out / "scene.toml").read_text()
+
+
+def test_resuming_a_completed_run_with_other_settings_is_refused(tmp_path, capsys):
+    """A completed run with no checkpoint left: --resume with the same scene has nothing
+    to do; with another setting it says how the scene differs (it ran nothing before
+    the run's scene.toml was compared)."""
+    out = tmp_path / "r"
+    base = ["run", "dam-break-dry", "--out", str(out), *FAST]
+    assert main(base) == 0
+    done = (out / "summary.json").read_bytes()
+    assert main([*base, "--resume"]) == 0
+    assert "holds a completed run of dam-break-dry" in capsys.readouterr().err
+    assert main([*base, "--resume", "--set", "params.h_left=2"]) == 2
+    err = capsys.readouterr().err
+    assert "completed run of a different scene" in err and "differ in params.h_left" in err
+    assert (out / "summary.json").read_bytes() == done
+
+
+def test_resuming_a_completed_dem_scene_reads_its_scene_toml_beside_the_dem(
+    tmp_path, capsys, monkeypatch
+):
+    """A scene file naming its DEM relative to itself, run from another folder: its
+    scene.toml (which names the DEM by its full path) reads back as the same scene."""
+    import numpy as np
+
+    from parsph.terrain import write_esri_ascii
+
+    src = tmp_path / "case"
+    src.mkdir()
+    write_esri_ascii(src / "bed.asc", 0.0, 0.0, 1.0, np.tile(0.05 * np.arange(8.0), (6, 1)))
+    (src / "basin.toml").write_text(
+        '[scene]\nname = "basin"\ndim = 2\nt_end = 0.2\n[terrain]\ndem = "bed.asc"\n'
+        '[water]\nspacing = 0.25\n[[water.regions]]\nkind = "box"\nlo = [1.0, 1.0]\n'
+        "hi = [3.0, 4.0]\ndepth = 0.2\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    base = ["run", "case/basin.toml", "--out", "r", "--quiet"]
+    assert main(base) == 0
+    assert main([*base, "--resume"]) == 0
+    assert "holds a completed run of basin" in capsys.readouterr().err
+    assert main([*base, "--resume", "--set", "water.spacing=0.5"]) == 2
+    assert "differ in water.spacing" in capsys.readouterr().err
+
+
+def test_resume_without_a_checkpoint_starts_this_run_again(tmp_path, capsys):
+    """A job killed before its first checkpoint leaves snapshots and scene.toml: with
+    the same scene --resume starts it again at t = 0 (what a resubmitted job needs),
+    replacing them; a folder of another scene is refused."""
+    out = tmp_path / "r"
+    base = ["run", "dam-break-dry", "--out", str(out), *FAST, "--set", "output.every=0.05"]
+    assert main(base) == 0
+    (out / "summary.json").unlink()  # as if killed before its end
+    (out / "snapshots" / "snap_00006.h5").rename(out / "snapshots" / "snap_00099.h5")
+    assert main([*base, "--resume", "--set", "params.h_left=2"]) == 2
+    assert "holds an earlier run" in capsys.readouterr().err
+    assert main([*base, "--resume"]) == 0
+    assert "no checkpoint in" in capsys.readouterr().err
+    assert not (out / "snapshots" / "snap_00099.h5").exists()
+    assert json.loads((out / "summary.json").read_text())["status"] == "completed"
+
+
+def test_output_gauges_false_writes_no_gauges(tmp_path):
+    lake = ["--set", "params.soil_spacing=0.05", "--set", "params.water_spacing=0.1"]
+    for on in ("true", "false"):
+        out = tmp_path / on
+        cmd = ["run", "bouchut-lake", "--out", str(out), "--quiet", *lake]
+        assert main([*cmd, "--set", "params.t_end=0.1", "--set", f"output.gauges={on}"]) == 0
+        assert (out / "gauges.csv").exists() == (on == "true")
+
+
+def test_snapshots_at_multiples_of_output_every(tmp_path):
+    """0.1 s to 1 s: snapshots at k * 0.1 s, the tenth at the end (summing 0.1 ten
+    times gives 0.9999999999999999, and a snapshot there, a step of 1e-16 s, another)."""
+    import h5py
+
+    out = tmp_path / "r"
+    sets = ["--set", "water.spacing=0.1", "--set", "scene.t_end=1", "--set", "output.every=0.1"]
+    assert main(["run", "dam-break-dry", "--out", str(out), "--quiet", *sets]) == 0
+    times = []
+    for path in sorted((out / "snapshots").glob("snap_*.h5")):
+        with h5py.File(path) as h5:
+            times.append(float(h5.attrs["t"]))
+    assert times == [k * 0.1 for k in range(10)] + [1.0]
+
+
+def test_restart_into_another_folder_carries_the_vtk_series(tmp_path):
+    """The new folder's .pvd lists the frames from before the restart too: they are
+    copied from the checkpoint's run, so ParaView opens the whole series there."""
+    import xml.etree.ElementTree as ET
+
+    out, other = tmp_path / "r", tmp_path / "other"
+    sets = [*FAST, "--set", "output.every=0.05", "--set", "output.vtk=true"]
+    sets += ["--checkpoint-every-steps", "5"]
+    assert main(["run", "dam-break-dry", "--out", str(out), *sets]) == 0
+    ck = sorted((out / "checkpoints").glob("ckpt_*.h5"))[0]
+    assert main(["restart", str(ck), "--quiet", "--out", str(other)]) == 0
+    listed = [d.get("file") for d in ET.parse(other / "particles_water.pvd").iter("DataSet")]
+    assert listed == [d.get("file") for d in ET.parse(out / "particles_water.pvd").iter("DataSet")]
+    for rel in listed:
+        assert (other / rel).read_bytes() == (out / rel).read_bytes(), rel
+
+
+@pytest.mark.parametrize(
+    ("scene", "setting", "alone"),
+    [
+        ("reflection-1d", "water.spacing=0.1", "params.compare=false"),
+        ("reflection-2d", "numerics.cfl=0.1", "params.end=reference"),
+    ],
+)
+def test_a_setting_its_comparison_run_would_not_see_is_refused(capsys, scene, setting, alone):
+    """The reflection scenes' comparison runs are built from their params: a setting of
+    another scene field would change the run and not its reference."""
+    assert main(["run", scene, "--set", setting, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"scene field '{setting.split('=')[0]}'" in err and alone in err
+    assert main(["run", scene, "--set", setting, "--set", alone, "--out", "/proc/x"]) == 2
+    assert "cannot prepare /proc/x" in capsys.readouterr().err  # accepted alone
+
+
+def test_restart_beside_later_checkpoints_is_refused(tmp_path, capsys):
+    """Restarting from an older checkpoint into its own folder would run beside the
+    later ones (and keeping the last K would delete the new run's): refused; another
+    --out runs it, --overwrite deletes the later ones first."""
+    out = tmp_path / "r"
+    base = ["run", "dam-break-dry", "--out", str(out), *FAST]
+    assert main([*base, "--checkpoint-every-steps", "5", "--checkpoint-keep", "0"]) == 0
+    cks = sorted((out / "checkpoints").glob("ckpt_*.h5"))
+    assert len(cks) >= 3
+    old = cks[0]
+    assert main(["restart", str(old), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"holds checkpoints written after {old.name} ({cks[1].name} to {cks[-1].name})" in err
+    assert sorted((out / "checkpoints").glob("ckpt_*.h5")) == cks
+    other = tmp_path / "other"
+    assert main(["restart", str(old), "--quiet", "--out", str(other)]) == 0
+    assert main(["restart", str(old), "--quiet", "--out", str(other)]) == 2  # holds a run
+    assert "holds an earlier run" in capsys.readouterr().err
+    assert main(["restart", str(old), "--quiet", "--overwrite"]) == 0
+    assert sorted((out / "checkpoints").glob("ckpt_*.h5")) == [old]
+    a = json.loads((out / "summary.json").read_text())
+    b = json.loads((other / "summary.json").read_text())
+    assert a["metrics"] == b["metrics"] and a["steps"] == b["steps"]
+
+
 def test_unavailable_checkpoint_writer_is_an_error_before_the_run(tmp_path, capsys):
     out = tmp_path / "run"  # one rank cannot write through mpio, with or without MPI h5py
     assert main(["run", "dam-break-dry", "--out", str(out), "--checkpoint-writer", "mpio"]) == 2

@@ -181,6 +181,27 @@ def test_chain_completes_across_two_jobs(tmp_path):
     assert len(again) == 1 and "already completed" in again[0]["log"]
 
 
+def test_chain_stops_when_parsph_refuses_its_input(tmp_path):
+    """A misspelled key fails every job alike (exit 2): the first job cancels its
+    successor instead of queueing CHAIN_MAX jobs that each fail at once."""
+    out = tmp_path / "run"
+    env = _env(
+        tmp_path,
+        SCENE=SCENE,
+        OUT=str(out),
+        PARSPH_ARGS="--set water.spacng=0.04 --quiet",
+        CHAIN_MAX="4",
+    )
+    q = tmp_path / "slurm"
+    chain = [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")]
+    subprocess.run(chain, env=env, capture_output=True, check=True)
+    ran = schedule(q, tmp_path)
+    logs = "\n".join(j["log"] for j in ran)
+    assert [j["rc"] for j in ran] == [2], logs
+    assert "unknown key" in logs and "spacng" in logs, logs
+    assert (q / "cancelled").read_text().split() == [str(ran[0]["id"] + 1)]
+
+
 def test_run_and_scaling_scripts(tmp_path):
     """run.sbatch runs a scene on 2 ranks; scaling.sbatch's array runs it on 1 and 2."""
     env = _env(

@@ -140,11 +140,29 @@ class VtkSeries:
         """The frames written so far, by layer: ``(t, relative path)`` (for checkpoints)."""
         return {layer: list(e) for layer, e in self._entries.items()}
 
-    def restore(self, entries: dict) -> None:
-        """Continue a series after a restart from :meth:`entries` output."""
+    def restore(self, entries: dict, source: Path | None = None) -> list[str]:
+        """Continue a series after a restart from :meth:`entries` output.
+
+        ``source``: the folder of the run that wrote those frames, when the restarted
+        run writes into another one; the frames are copied from it, so that this
+        folder's ``.pvd`` collections are whole.  Returns the frames (relative paths)
+        that are in neither folder.
+        """
+        import shutil
+
         self._entries = {
             str(layer): [(float(t), str(rel)) for t, rel in e] for layer, e in entries.items()
         }
+        missing = []
+        for rel in (rel for e in self._entries.values() for _, rel in e):
+            here = self.out_dir / rel
+            there = Path(source) / rel if source is not None else here
+            if not here.exists() and there.exists():
+                here.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(there, here)
+            if not here.exists():
+                missing.append(rel)
+        return missing
 
     def close(self) -> None:
         """(Re)write the ``.pvd`` collection of every layer (safe to call repeatedly)."""
