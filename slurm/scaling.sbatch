@@ -6,6 +6,8 @@
 # Task i runs on the i-th entry of RANKS (--ntasks must be at least the largest)
 # into OUT/n<ranks>; compare OUT/n*/summary.json (wall_s, particle_steps_per_s).
 # Environment: SCENE, OUT (default runs/scaling-SCENE), RANKS, PARSPH, PARSPH_ARGS.
+# An OUT/n<ranks> that holds an earlier run is refused (exit 2); to measure again
+# there, add --overwrite to PARSPH_ARGS.
 #SBATCH --job-name=parsph-scaling
 #SBATCH --nodes=1
 #SBATCH --ntasks=8
