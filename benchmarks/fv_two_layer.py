@@ -18,7 +18,10 @@ with the Coulomb deceleration a_f = g K_f (1 - r [h_w > 0]) tan(delta), applied
 semi-implicitly (|u| -> max(|u| - dt a_f, 0): it stops a cell, never reverses
 it), and the optional interfacial drag S (:func:`drag`).  parsph's slope
 factors (``Simulation._layer_rates``, ``soil.basal_update``) are
-K_d = K_l = K_f = kappa, K_p = kappa^2.
+K_d = K_l = K_f = kappa, K_p = kappa^2, as they were before 2026-12-22: since
+then parsph's submerged soil has K_p = (1 - r) kappa^2 + r kappa (its pore water
+presses with kappa, README "Slopes"), which this solver does not have yet (on
+``bouchut-lake``'s 11 deg slope it moved parsph's runout by 4 mm).
 
 Numerics: each layer is a shallow-water system over the other as part of its
 bed (the water over Z + h_s, the soil over Z + r (K_l/K_d) h_w), both advanced

@@ -686,6 +686,12 @@ class Simulation:
             if len(g_load):
                 # the water's pressure on the soil, r g grad(h_w), takes kappa, not kappa^2
                 accel -= self.g * (k2 * (1 - k2)) * g_load
+                # under water the pore water's share r of the soil's own pressure is
+                # hydrostatic, and so takes kappa as well: -g r kappa (1 - kappa) grad(h_s)
+                # more, and a submerged mass in still water is the dry one under (1 - r) g
+                sub = self._submerged[:, None]
+                grad_h = grad_eta - g_load - gz
+                accel -= np.where(sub, self.g * self.r * (k2 * (1 - k2)) * grad_h, 0.0)
             if hess is not None:
                 # the bed's centripetal push: gravity normal to the bed is g + v^T H v
                 g_n = soil.effective_gravity(self.g, _vhv(hess, wk.v[:n]))

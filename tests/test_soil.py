@@ -313,7 +313,7 @@ def test_each_scene_runs_only_its_operators(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured (absorbing right end at 10 m) runout 4.63 m (+10.7 %) and wave height "
+    reason="measured (absorbing right end at 10 m) runout 4.626 m (+10.7 %) and wave height "
     "0.426 m (-2.9 %; -2.2 % at water spacing 0.0025 m, test below) against Bouchut et al. "
     "4.18 m / 0.439 m; the same equations on a grid converge to 5.27 m "
     "(benchmarks/fv_bouchut.py); see CHANGELOG 'Known gaps'",
@@ -328,7 +328,7 @@ def test_bouchut_lake_table_1():
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 0.4291 m (-2.2 %; the leading crest at x = 9.06 m); the crest near "
+    reason="measured 0.4293 m (-2.2 %; the leading crest near x = 9 m); the crest near "
     "x = 7.8 m is converged at 0.4266 m, the leading one 0.4305 m at 0.00125 m; see CHANGELOG",
 )
 def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
@@ -336,7 +336,9 @@ def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
     the seed's 0.0033 m).  At 0.02 / 0.01 / 0.005 / 0.0025 / 0.00125 m the crest at
     3 s was 0.4271 / 0.4308 / 0.4331 / 0.4353 / 0.4367 m before ``numerics.sparse_fill``
     (README validation table); now (with it and with the water's load fading at its
-    edge) 0.4262 / 0.4264 / 0.4270 / 0.4291 / 0.4339 m.  Of the two crests at 3 s the
+    edge) 0.4262 / 0.4264 / 0.4270 / 0.4291 / 0.4339 m, and with the submerged soil's
+    pore water pressing with kappa (README "Slopes") 0.4262 / 0.4264 / 0.4272 / 0.4293 m
+    at the first four.  Of the two crests at 3 s the
     one near x = 7.8 m is converged (0.4266 m), the leading one near x = 9 m grows
     slowly with resolution (0.4210 m at 0.02 m to 0.4305 m at 0.00125 m), and at
     0.00125 m the highest is one particle of a pair over the deposit at the shoreline
@@ -519,7 +521,8 @@ def test_thick_slide_through_a_valley_never_gains_energy():
     assert np.all(growth / released <= 1e-3), growth / released
 
 
-def _submerged_layer(theta, delta, r=0.5):
+def _submerged_layer(theta, delta, r=0.5, lo=3.0, hi=7.0, depth=0.2):
+    """Soil on a uniform slope under still water (level 0), ``depth`` on [lo, hi]."""
     t = math.tan(math.radians(theta))
     return scene_from_dict(
         {
@@ -529,7 +532,7 @@ def _submerged_layer(theta, delta, r=0.5):
                 "spacing": 0.02,
                 "density": 1000.0 / r,
                 "rheology": {"law": "coulomb", "delta": delta},
-                "regions": [{"kind": "box", "lo": [3.0], "hi": [7.0], "depth": 0.2}],
+                "regions": [{"kind": "box", "lo": [lo], "hi": [hi], "depth": depth}],
             },
             "water": {"spacing": 0.05, "regions": [{"kind": "all", "level": 0.0}]},
             "walls": [{"points": [[0.0]]}, {"points": [[10.0]]}],
@@ -565,6 +568,42 @@ def test_submerged_layer_below_its_friction_stays_at_rest():
         sim.step()
     s = sim.soil
     mid = (s.x[:, 0] > 4.0) & (s.x[:, 0] < 6.0)
+    assert np.abs(s.v[mid]).max() == 0.0
+
+
+def _submerged_flat_top(theta, delta, r=0.5):
+    """A wedge of soil on a uniform slope, its surface horizontal, under still water."""
+    t = math.tan(math.radians(theta))
+    top = -4.0 * t + 0.05  # 5 cm deep at x = 4, 1.25 m at x = 6 (31 deg)
+    return _submerged_layer(theta, delta, r, lo=4.0, hi=6.0, depth=f"{top!r} + {t!r}*x")
+
+
+def test_a_submerged_flat_topped_mass_is_the_dry_one_under_reduced_gravity():
+    """Archimedes: in still water a submerged mass moves as the dry one does under
+    (1 - r) g.  A flat-topped wedge on a 31 deg slope: its slope-aligned thickness
+    grows by sin(theta) cos(theta) along the bed, so the dry layer accelerates along
+    the bed at g (sin^3(theta) - cos(theta) tan(delta)); under water, (1 - r) times
+    that.  Before the pore water's share of the soil's pressure took kappa, the
+    wedge under water was pushed downslope by r g kappa (1 - kappa) tan(theta) more
+    (0.57 m/s^2 here, as much again as the whole driving)."""
+    from parsph.simulation import Simulation
+
+    theta, r = 31.0, 0.5
+    th = math.radians(theta)
+    # delta = 5 deg: it slides, at the exact acceleration
+    sim = Simulation(_submerged_flat_top(theta, 5.0, r))
+    dt = sim.step()
+    s = sim.soil
+    mid = (s.x[:, 0] > 4.8) & (s.x[:, 0] < 5.2)
+    along = (1 - r) * 9.81 * (math.sin(th) ** 3 - math.cos(th) * math.tan(math.radians(5.0)))
+    assert s.v[mid, 0] / dt == pytest.approx(along * math.cos(th), rel=1e-9)
+    # delta = 13 deg: the dry mass under (1 - r) g holds (sin^3 < cos tan delta), and
+    # so does the submerged one, exactly, away from its two ends
+    sim = Simulation(_submerged_flat_top(theta, 13.0, r))
+    for _ in range(10):
+        sim.step()
+    s = sim.soil
+    mid = (s.x[:, 0] > 4.8) & (s.x[:, 0] < 5.2)
     assert np.abs(s.v[mid]).max() == 0.0
 
 
