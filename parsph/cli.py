@@ -336,6 +336,24 @@ def _run(args) -> int:
     return 0 if summary["status"] in ("completed", "checkpointed") else 1
 
 
+def _recorded_differences(out: Path, scene, base_dir: Path | None = None) -> list[str] | None:
+    """How the scene in ``out/scene.toml`` differs from ``scene`` (dotted keys, its end
+    time aside; one entry naming the problem if the file does not read as a scene);
+    None without the file (runs before 0.1.0's scene.toml)."""
+    from parsph.run import scene_differences
+    from parsph.scene import SceneError
+    from parsph.scene_io import load_scene
+
+    try:
+        text = (Path(out) / "scene.toml").read_text()
+    except OSError:
+        return None
+    try:
+        return scene_differences(load_scene(text, base_dir=base_dir), scene)
+    except SceneError as err:
+        return [f"(its scene.toml: {err})"]
+
+
 def _completed_to(out: Path, scene, base_dir: Path | None = None) -> float | None:
     """The time to which ``out/summary.json`` says a run of ``scene`` completed, if
     that is its end time or later; else None.  The run's ``scene.toml`` must give the
@@ -343,9 +361,6 @@ def _completed_to(out: Path, scene, base_dir: Path | None = None) -> float | Non
     import json
 
     from parsph.io.checkpoint import CheckpointError
-    from parsph.run import scene_differences
-    from parsph.scene import SceneError
-    from parsph.scene_io import load_scene
 
     try:
         summary = json.loads((Path(out) / "summary.json").read_text())
@@ -357,34 +372,20 @@ def _completed_to(out: Path, scene, base_dir: Path | None = None) -> float | Non
     ok = summary.get("scene") == scene.name and isinstance(t, (int, float)) and t >= scene.t_end
     if not ok:
         return None
-    record = Path(out) / "scene.toml"
-    if record.exists():  # runs before 0.1.0's scene.toml have none
-        try:
-            stored = load_scene(record.read_text(), base_dir=base_dir)
-            differ = scene_differences(stored, scene)
-        except SceneError as err:
-            differ = [f"(its scene.toml: {err})"]
-        if differ:
-            raise CheckpointError(
-                f"{out} holds a completed run of a different scene than this one with "
-                f"these --set values (they differ in {', '.join(differ)}); use another "
-                "--out, or --overwrite without --resume to run it again there"
-            )
+    differ = _recorded_differences(out, scene, base_dir)
+    if differ:
+        raise CheckpointError(
+            f"{out} holds a completed run of a different scene than this one with "
+            f"these --set values (they differ in {', '.join(differ)}); use another "
+            "--out, or --overwrite without --resume to run it again there"
+        )
     return float(t)
 
 
 def _same_scene(out: Path, scene, base_dir: Path | None = None) -> bool:
     """Whether ``out/scene.toml`` gives ``scene`` (its end time aside): the folder holds
     an attempt at this same run (one that ended before its first checkpoint, say)."""
-    from parsph.run import scene_differences
-    from parsph.scene import SceneError
-    from parsph.scene_io import load_scene
-
-    try:
-        stored = load_scene((Path(out) / "scene.toml").read_text(), base_dir=base_dir)
-        return not scene_differences(stored, scene)
-    except (OSError, SceneError):
-        return False
+    return _recorded_differences(out, scene, base_dir) == []
 
 
 def _check_fresh_folder(out: Path, overwrite: bool, why: str = "") -> list[Path]:
