@@ -4,12 +4,14 @@ A second-order finite-volume solver of the same two-layer equations parsph
 solves (README "Slopes"), on the same set-up
 (:mod:`parsph.scenes.bouchut`), written apart from parsph so that the two
 discretisations share nothing but the equations.  It answers: does parsph's
-runout (4.52 m against the reference's 4.18 m, growing as the soil is refined)
+runout (4.63 m against the reference's 4.18 m, growing as the soil is refined)
 come from the SPH discretisation or from the equations?
 
 The equations and the numerics are :mod:`fv_two_layer`'s, with parsph's
 slope factors (``baseline``).  The variants change one assumption each:
 
+* ``nopore``: the submerged soil's pressure without its pore water's share,
+  K_p = kappa^2 everywhere (the equations before 2026-12-22, README "Slopes");
 * ``nobuoy``: the friction's normal stress without buoyancy, a_f = g kappa tan(delta)
   everywhere (against the buoyancy rule of README "Slopes", for comparison only);
 * ``noic``: the initial depths without the seed's 1/cos^2 (eqs. 33-34);
@@ -53,12 +55,14 @@ QUANTILES = (0.1, 0.5, 0.9, 0.95, 0.99)
 TIMES = (1.0, 2.0, 3.0, 4.0)
 
 #: slope factors (K_d, K_p, K_l, K_f as powers of kappa), buoyancy in the friction,
-#: the seed's 1/cos^2 in the initial depths
+#: the pore water's share of the submerged pressure, the seed's 1/cos^2 in the
+#: initial depths
 VARIANTS = {
-    "baseline": ((1, 2, 1, 1), True, True),
-    "nobuoy": ((1, 2, 1, 1), False, True),
-    "noic": ((1, 2, 1, 1), True, False),
-    "nocos": ((0, 0, 0, 0), True, True),
+    "baseline": ((1, 2, 1, 1), True, True, True),
+    "nopore": ((1, 2, 1, 1), True, False, True),
+    "nobuoy": ((1, 2, 1, 1), False, True, True),
+    "noic": ((1, 2, 1, 1), True, True, False),
+    "nocos": ((0, 0, 0, 0), True, True, True),
 }
 
 
@@ -76,9 +80,9 @@ def grid(
     dx: float, variant: str = "baseline", order: int = 2, delta: float = 10.0, r: float = 0.2
 ) -> TwoLayerGrid:
     """``bouchut-lake`` at rest on ``L / dx`` cells: the seed's eqs. 32-34."""
-    factors, buoyancy, ic_cos2 = VARIANTS[variant]
+    factors, buoyancy, pore, ic_cos2 = VARIANTS[variant]
     n = int(round(LENGTH / dx))
-    g = TwoLayerGrid(0.0, n, dx, bed, slope, r, delta, factors, buoyancy, order=order)
+    g = TwoLayerGrid(0.0, n, dx, bed, slope, r, delta, factors, buoyancy, pore, order=order)
     c = COS2 if ic_cos2 else 1.0
     g.hs = g.cell_average(lambda x: np.where((x >= 1.5) & (x <= 2.5), (0.7 - bed(x)) / c, 0.0))
     g.hw = g.cell_average(
@@ -210,6 +214,45 @@ def checks() -> None:
     exact = G * COS2 * (0.2 - math.tan(math.radians(10.0)))
     assert abs(a / exact - 1.0) < 1e-3, f"sliding layer: {a} against {exact}"
     print(f"check: dry Coulomb layer on the slope: acceleration {a:.5f} m/s^2, exact {exact:.5f}")
+    # a flat-topped wedge under a lake at rest on a 31 deg slope (r = 0.5): away
+    # from its ends it is the dry one under (1 - r) g, whose horizontal
+    # acceleration is (1 - r) g cos(theta) (sin^3(theta) - cos(theta) tan(delta)),
+    # and it stays at rest where that is negative (the equations before the
+    # pore-water correction give 0.834 m/s^2 at delta = 5 deg; the grid's
+    # second-order error here is 5e-6 of the exact value)
+    theta = math.radians(31.0)
+    for delta in (5.0, 13.0):
+        a, exact = _submerged_wedge(theta, delta, 0.5)
+        assert abs(a - exact) <= 1e-4 * exact, f"submerged wedge, delta {delta}: {a} vs {exact}"
+        print(
+            f"check: submerged flat-topped wedge, delta {delta:g} deg: acceleration "
+            f"{a:.6f} m/s^2, exact {exact:.6f}"
+        )
+
+
+def _submerged_wedge(theta: float, delta: float, r: float) -> tuple[float, float]:
+    """(measured, exact) horizontal acceleration at the middle of a submerged
+    flat-topped wedge on a uniform slope of ``theta`` (rad), over 0.05 s."""
+    tan_t = math.tan(theta)
+    s = TwoLayerGrid(
+        0.0,
+        400,
+        0.01,
+        lambda x: tan_t * (4.0 - x),
+        lambda x: np.full_like(x, -tan_t),
+        r,
+        delta,
+    )
+    top = tan_t * 3.0  # the wedge's flat top, over 1 <= x <= 3
+    s.hs = np.where((s.x > 1.0) & (s.x < 3.0), top - s.Z, 0.0)
+    s.hw = np.maximum(top + 0.5 - s.Z - s.hs, 0.0)
+    while s.t < 0.05:
+        s.step(0.05)
+    mid = np.argmin(np.abs(s.x - 2.005))
+    a = s.qs[mid] / s.hs[mid] / s.t
+    sin, cos, tan_d = math.sin(theta), math.cos(theta), math.tan(math.radians(delta))
+    exact = (1.0 - r) * G * cos * (sin**3 - cos * tan_d)
+    return a, max(exact, 0.0)
 
 
 def main() -> None:
@@ -223,7 +266,7 @@ def main() -> None:
     grids = [0.02, 0.01, 0.005, 0.0025] + ([0.00125, 0.000625] if a.fine else [])
     cases = [("baseline", 2, dx) for dx in grids]
     cases += [("baseline", 1, dx) for dx in (0.02, 0.01, 0.005)]
-    cases += [(v, 2, 0.0025) for v in ("nobuoy", "noic", "nocos")]
+    cases += [(v, 2, 0.0025) for v in ("nopore", "nobuoy", "noic", "nocos")]
     rows, deposits = [], []
     for variant, order, dx in cases:
         row, dep = run(dx, variant, order)

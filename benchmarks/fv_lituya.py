@@ -1,8 +1,8 @@
 """``lituya`` solved on a grid: what the equations give when they are resolved.
 
-parsph's five Lituya numbers move with resolution (the wave at 885 m 160 / 176
-/ 197 m and the run-up 225 / 261 / 634 m at half / default / double
-resolution).  This solves the same equations on the same set-up with the
+parsph's five Lituya numbers move with resolution (the wave at 885 m 152 / 172
+/ 190 m and the run-up 392 / 412 / 496 m at half / default / double
+resolution, README).  This solves the same equations on the same set-up with the
 finite-volume scheme of :mod:`fv_two_layer` (nothing shared with parsph but
 the equations) on grids from 4 m to 0.25 m, so that what converges, and to
 what, is the equations' answer and not SPH's.
@@ -15,7 +15,9 @@ left one 4 soil spacings + 20 m behind the slide, snapped so that x = 0 is a
 cell face); the slide 92 m thick (130.1 m vertical) and 37 180 m^2 per metre
 on the 45 deg slope behind x = 0, launched at 110 m/s along it; r = 1000/1610;
 Coulomb delta = 24 deg with buoyancy; the interfacial drag m_f = 0.0016 1/m
-(``--drag``); still water at level 0.
+(``--drag``); still water at level 0.  The submerged soil's pressure has its
+pore water's share (:mod:`fv_two_layer`; ``--nopore``: the equations as they
+were before 2026-12-22).
 
 Metrics as :mod:`parsph.scenes.lituya` measures them, on cells: the impact
 speed of the 1 m deep front at x = 0; the highest wave over wet (>= 1 m) water
@@ -29,7 +31,7 @@ shows.
 Writes ``benchmarks/results/fv_lituya.csv``.
 
     python benchmarks/fv_lituya.py [--grids 4,2,1,0.5] [--order 2] [--drag 0.0016]
-        [--t-after 40] [--checks]
+        [--t-after 40] [--nopore] [--checks]
 """
 
 from __future__ import annotations
@@ -71,12 +73,14 @@ def slope(x: np.ndarray) -> np.ndarray:
     return np.where(c > np.maximum(a, b), TAN_HEAD, np.where(a >= b, -TAN_SLIDE, 0.0))
 
 
-def grid(dx: float, order: int = 2, drag: float = 0.0016, delta: float = 24.0) -> TwoLayerGrid:
+def grid(
+    dx: float, order: int = 2, drag: float = 0.0016, delta: float = 24.0, pore: bool = True
+) -> TwoLayerGrid:
     """The slide at launch and the still basin on cells of ``dx``."""
     nl, nr = int(round(-X_LEFT / dx)), int(round(X_RIGHT / dx))
     g = TwoLayerGrid(
-        -nl * dx, nl + nr, dx, bed, slope, RHO_W / RHO_S, delta, drag=drag, right_wall=True,
-        order=order,
+        -nl * dx, nl + nr, dx, bed, slope, RHO_W / RHO_S, delta, pore=pore, drag=drag,
+        right_wall=True, order=order,
     )  # fmt: skip
     lo = -(AREA / THICK) * COS_SLIDE
     g.hs = g.cell_average(lambda x: np.where((x >= lo) & (x <= 0.0), THICK / COS_SLIDE, 0.0))
@@ -102,9 +106,11 @@ def front(g: TwoLayerGrid) -> tuple[float, float]:
     return float(g.x[i]), float(abs(g.qs[i] / g.hs[i]) / math.sqrt(g.kappa[i]))
 
 
-def run(dx: float, order: int = 2, drag: float = 0.0016, t_after: float = 40.0) -> dict:
+def run(
+    dx: float, order: int = 2, drag: float = 0.0016, t_after: float = 40.0, pore: bool = True
+) -> dict:
     """One run to ``t_after`` s after impact: the metrics row."""
-    g = grid(dx, order, drag)
+    g = grid(dx, order, drag, pore=pore)
     v0 = (g.hs.sum(), g.hw.sum())
     e0 = e_min = energy(g)
     growth = 0.0
@@ -155,6 +161,7 @@ def run(dx: float, order: int = 2, drag: float = 0.0016, t_after: float = 40.0) 
         "dx_m": dx,
         "order": order,
         "drag": drag,
+        "pore": pore,
         "impact_velocity_mps": impact,
         "max_wave_height_m": wave[0],
         "t_max_wave_s": wave[1],
@@ -186,15 +193,16 @@ def checks() -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--grids", default="4,2,1,0.5", help="cell sizes, m (0.25 m: ~3 min)")
+    ap.add_argument("--grids", default="4,2,1,0.5", help="cell sizes, m (0.125 m: 5 min)")
     ap.add_argument("--order", type=int, default=2, choices=(1, 2))
     ap.add_argument("--drag", type=float, default=0.0016, help="m_f, 1/m (lituya's default)")
     ap.add_argument("--t-after", type=float, default=40.0, help="s after impact")
+    ap.add_argument("--nopore", action="store_true", help="K_p = kappa^2 under water too")
     ap.add_argument("--checks", action="store_true", help="the lake at rest first")
     a = ap.parse_args()
     if a.checks:
         checks()
-    rows = [run(float(dx), a.order, a.drag, a.t_after) for dx in a.grids.split(",")]
+    rows = [run(float(dx), a.order, a.drag, a.t_after, not a.nopore) for dx in a.grids.split(",")]
     head = ("dx m", "order", "drag", "impact", "wave", "t s", "885 m", "run-up", "h_s max")
     head += ("wall s",)
     print("{:>6} {:>5} {:>7} {:>7} {:>7} {:>5} {:>7} {:>7} {:>7} {:>7}".format(*head))
@@ -206,13 +214,18 @@ def main() -> None:
             f"{r['wall_s']:7.1f}"
         )
     out = Path(__file__).parent / "results" / "fv_lituya.csv"
-    new = not out.exists()
-    with open(out, "a", newline="") as f:
+    new = not out.exists() or _header(out) != list(rows[0])  # a table of other columns: anew
+    with open(out, "w" if new else "a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         if new:
             w.writeheader()
         w.writerows(rows)
     print(f"appended to {out}")
+
+
+def _header(path: Path) -> list[str]:
+    with open(path, newline="") as f:
+        return next(csv.reader(f), [])
 
 
 if __name__ == "__main__":

@@ -18,10 +18,11 @@ with the Coulomb deceleration a_f = g K_f (1 - r [h_w > 0]) tan(delta), applied
 semi-implicitly (|u| -> max(|u| - dt a_f, 0): it stops a cell, never reverses
 it), and the optional interfacial drag S (:func:`drag`).  parsph's slope
 factors (``Simulation._layer_rates``, ``soil.basal_update``) are
-K_d = K_l = K_f = kappa, K_p = kappa^2, as they were before 2026-12-22: since
-then parsph's submerged soil has K_p = (1 - r) kappa^2 + r kappa (its pore water
-presses with kappa, README "Slopes"), which this solver does not have yet (on
-``bouchut-lake``'s 11 deg slope it moved parsph's runout by 4 mm).
+K_d = K_l = K_f = kappa and K_p = kappa^2 where the soil is dry; where it is
+submerged (h_w > 0 in the cell) its pore water presses with the water's factor,
+K_p = (1 - r) kappa^2 + r K_l (README "Slopes", since 2026-12-22), so that a
+submerged layer in still water is the dry one under (1 - r) g (``pore=False``:
+the equations as they were before, K_p = kappa^2 everywhere).
 
 Numerics: each layer is a shallow-water system over the other as part of its
 bed (the water over Z + h_s, the soil over Z + r (K_l/K_d) h_w), both advanced
@@ -210,7 +211,9 @@ class TwoLayerGrid:
 
     ``bed(x)`` is Z and ``slope(x)`` its exact gradient (the slope factors at the
     cells; at the faces they come from differences of the cell-centre bed);
-    ``factors`` are the powers of kappa in (K_d, K_p, K_l, K_f).
+    ``factors`` are the powers of kappa in (K_d, K_p, K_l, K_f); ``buoyancy``
+    reduces the friction of submerged soil by (1 - r), ``pore`` gives its
+    pressure the pore water's share r with the factor K_l (module docstring).
     """
 
     def __init__(
@@ -224,6 +227,7 @@ class TwoLayerGrid:
         delta: float,
         factors: tuple[int, int, int, int] = (1, 2, 1, 1),
         buoyancy: bool = True,
+        pore: bool = True,
         drag: float = 0.0,
         right_wall: bool = False,
         order: int = 2,
@@ -231,7 +235,7 @@ class TwoLayerGrid:
     ) -> None:
         pd, pp, pl, pf = factors
         self.dx, self.n, self.order, self.cfl, self.r = dx, n, order, cfl, r
-        self.m_f, self.right_wall = drag, right_wall
+        self.m_f, self.right_wall, self.pore = drag, right_wall, pore
         self.x = x0 + (np.arange(n) + 0.5) * dx
         self.Z = bed(self.x)
         self.kappa = kappa = 1.0 / (1.0 + slope(self.x) ** 2)
@@ -240,7 +244,7 @@ class TwoLayerGrid:
         slope_f[0], slope_f[-1] = slope(np.array([x0]))[0], slope(np.array([x0 + n * dx]))[0]
         kappa_f = 1.0 / (1.0 + slope_f**2)
         self.kd, self.kp, self.kl = kappa**pd, kappa**pp, kappa**pl
-        self.kdf, self.kpf = kappa_f**pd, kappa_f**pp
+        self.kdf, self.kpf, self.klf = kappa_f**pd, kappa_f**pp, kappa_f**pl
         tan_d = math.tan(math.radians(delta))
         self.a_dry = G * kappa**pf * tan_d
         self.a_wet = self.a_dry * ((1.0 - r) if buoyancy else 1.0)
@@ -262,6 +266,8 @@ class TwoLayerGrid:
         layer_rates(hw, qw, self.Z + hs, one, one, one_f, one_f, G, dx, o, False, rw, dhw, dqw)
         pb = self.Z + self.r * (self.kl / self.kd) * hw
         kd, kp, kdf, kpf = self.kd, self.kp, self.kdf, self.kpf
+        if self.pore:
+            kp, kpf = self.pressure_factors(hw)
         layer_rates(hs, qs, pb, kd, kp, kdf, kpf, G, dx, o, True, rw, dhs, dqs)
         hw1, qw1, hs1, qs1 = hw + dt * dhw, qw + dt * dqw, hs + dt * dhs, qs + dt * dqs
         clean(hw1, qw1)
@@ -269,6 +275,18 @@ class TwoLayerGrid:
         drag(hw1, qw1, hs1, qs1, self.m_f, self.r, dt)
         coulomb(hs1, qs1, hw1, self.a_dry, self.a_wet, dt)
         return hw1, qw1, hs1, qs1
+
+    def pressure_factors(self, hw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The soil's K_p at the cells and faces under the water depths ``hw``.
+
+        :math:`K_p = (1 - s) \\kappa^2 + s K_l` with s = r in a submerged cell
+        (h_w > DRY), 0 in a dry one; a face takes the mean s of its two cells.
+        """
+        s = np.where(hw > DRY, self.r, 0.0)
+        sf = np.empty(self.n + 1)
+        sf[1:-1] = 0.5 * (s[:-1] + s[1:])
+        sf[0], sf[-1] = s[0], s[-1]
+        return (1.0 - s) * self.kp + s * self.kl, (1.0 - sf) * self.kpf + sf * self.klf
 
     def step(self, t_stop: float) -> None:
         """One step (Heun at second order), not beyond ``t_stop``."""
