@@ -160,7 +160,17 @@ def _solve_small(M, b, k, tol):
 
 
 @nb.njit(cache=True, parallel=True)
-def mls_linear(p, l_t, x, A, l, f, start, nbr, p_eval):
+def mls_linear(
+    p: np.ndarray,
+    l_t: np.ndarray,
+    x: np.ndarray,
+    A: np.ndarray,
+    l: np.ndarray,
+    f: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+    p_eval: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Linear moving-least-squares fit of fields ``f`` (n, nf) about points ``p`` (m, d),
     evaluated at points ``p_eval`` (m, d).
 
@@ -278,7 +288,9 @@ class Polyline:
 
 
 @nb.njit(cache=True, parallel=True)
-def nearest_point(x, p0, t, n, length):
+def nearest_point(
+    x: np.ndarray, p0: np.ndarray, t: np.ndarray, n: np.ndarray, length: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For each point (1D or 2D): nearest segment k over all segments (clamped
     distance, ties to the lower index), the projection ``s`` along it, the signed
     distance ``d`` to its line (positive on the fluid side) and the distance

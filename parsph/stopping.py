@@ -25,10 +25,10 @@ class _Compiles(event.Listener):
     def __init__(self) -> None:
         self.count = 0
 
-    def on_start(self, ev) -> None:
+    def on_start(self, ev: event.Event) -> None:
         self.count += 1
 
-    def on_end(self, ev) -> None:
+    def on_end(self, ev: event.Event) -> None:
         pass
 
 

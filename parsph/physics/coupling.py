@@ -46,7 +46,14 @@ def _distance(a, i, b, j):
 
 
 @nb.njit(cache=True, parallel=True)
-def summation_depth(points, x, V, l, start, nbr):
+def summation_depth(
+    points: np.ndarray,
+    x: np.ndarray,
+    V: np.ndarray,
+    l: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+) -> np.ndarray:
     """:math:`\\sum_j V_j W(|p - x_j|, l_j)` at each point p (scatter kernel width)."""
     n = points.shape[0]
     dim = points.shape[1]
@@ -61,7 +68,15 @@ def summation_depth(points, x, V, l, start, nbr):
 
 
 @nb.njit(cache=True, parallel=True)
-def shepard(points, x, A, l, f, start, nbr):
+def shepard(
+    points: np.ndarray,
+    x: np.ndarray,
+    A: np.ndarray,
+    l: np.ndarray,
+    f: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Shepard interpolation of ``f`` at ``points``; returns (values, weight sums).
 
     Where no source reaches a point, its weight sum is 0 and its value 0.
@@ -94,7 +109,24 @@ def _drag_pair(hs, hw, vs, vw, m_f, r):
 
 
 @nb.njit(cache=True, parallel=True)
-def drag_rates(x_t, h_t, v_t, V_t, l_t, x_o, h_o, v_o, V_o, l_o, start, nbr, n_t, m_f, r, soil):
+def drag_rates(
+    x_t: np.ndarray,
+    h_t: np.ndarray,
+    v_t: np.ndarray,
+    V_t: np.ndarray,
+    l_t: np.ndarray,
+    x_o: np.ndarray,
+    h_o: np.ndarray,
+    v_o: np.ndarray,
+    V_o: np.ndarray,
+    l_o: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+    n_t: int,
+    m_f: float,
+    r: float,
+    soil: bool,
+) -> np.ndarray:
     """Drag force per unit mass on targets (``soil``: the soil layer) from the other layer.
 
     Pair force on the water particle from soil particle i:

@@ -42,7 +42,7 @@ LAW_CODES = {"coulomb": 0, "quadratic": 1, "voellmy": 2, "newtonian": 3, "bingha
 
 
 @nb.njit(cache=True)
-def bingham_ratio_exact(xi):
+def bingham_ratio_exact(xi: float) -> float:
     """Root :math:`s = \\tau_y/\\tau_b \\in (0, 1]` of :math:`s^3 - (3 + \\xi) s + 2 = 0`.
 
     The Bingham relation (seed eqs. 25-26),
@@ -67,7 +67,7 @@ def bingham_ratio_exact(xi):
 
 
 @nb.njit(cache=True)
-def bingham_ratio_chebyshev(xi):
+def bingham_ratio_chebyshev(xi: float) -> float:
     """Root of the quadratic that replaces :math:`s^3` by its best uniform quadratic.
 
     On [0, 1], :math:`s^3 \\approx (48 s^2 - 18 s + 1)/32` (the cubic minus
@@ -81,7 +81,7 @@ def bingham_ratio_chebyshev(xi):
 
 
 @nb.njit(cache=True)
-def bingham_stress(w, hn, tau_y, mu, chebyshev):
+def bingham_stress(w: float, hn: float, tau_y: float, mu: float, chebyshev: bool) -> float:
     """Basal stress of a Bingham layer of thickness ``hn`` moving at ``w``."""
     if tau_y <= 0.0:
         return 3.0 * mu * w / hn
@@ -115,25 +115,25 @@ def _solve_speed(w_star, m, dt, law, tau0, tau1, tau2, tau_y, mu, hn, chebyshev)
 
 @nb.njit(cache=True)
 def basal_update(
-    v,
-    h,
-    cos2,
-    submerged,
-    g_n,
-    dt,
-    law,
-    delta,
-    lam,
-    mu_cf,
-    mu,
-    xi,
-    tau_y,
-    chebyshev,
-    r,
-    rho,
-    g,
-    floor,
-):
+    v: np.ndarray,
+    h: np.ndarray,
+    cos2: np.ndarray,
+    submerged: np.ndarray,
+    g_n: np.ndarray,
+    dt: float,
+    law: int,
+    delta: float,
+    lam: float,
+    mu_cf: float,
+    mu: float,
+    xi: float,
+    tau_y: float,
+    chebyshev: bool,
+    r: float,
+    rho: float,
+    g: float,
+    floor: float,
+) -> None:
     """Implicit basal friction of the soil particles, in place on ``v`` (n, dim).
 
     ``cos2`` is :math:`\\cos^2\\theta` of the bed at each particle,

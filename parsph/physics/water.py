@@ -76,7 +76,9 @@ M_MIN = 0.5  # smallest kernel moment corrected for: at most a twofold gradient 
 
 
 @nb.njit(cache=True)
-def correction_tensor(m00, m01, m10, m11, dim):
+def correction_tensor(
+    m00: float, m01: float, m10: float, m11: float, dim: int
+) -> tuple[float, float, float, float, bool]:
     """:math:`C = M^{-T}`, or a scalar normalisation where M is ill-conditioned.
 
     M is ill-conditioned for an isolated particle or a line of neighbours at a
@@ -112,8 +114,23 @@ def _w_dwdr(r, l, dim):
 
 @nb.njit(cache=True, parallel=True)
 def water_rates(
-    x, v, h, V, l, eta, start, nbr, n_target, alpha, g, depth_floor, moments, fk, beta, load
-):
+    x: np.ndarray,
+    v: np.ndarray,
+    h: np.ndarray,
+    V: np.ndarray,
+    l: np.ndarray,
+    eta: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+    n_target: int,
+    alpha: float,
+    g: float,
+    depth_floor: float,
+    moments: np.ndarray,
+    fk: np.ndarray,
+    beta: float,
+    load: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rates of the water particles ``0..n_target-1`` (one gather loop over neighbours).
 
     Accumulates, over the neighbours j of i in canonical order, with
@@ -304,7 +321,9 @@ def sparse_fill(short: np.ndarray, grad_base: np.ndarray) -> np.ndarray:
 
 
 @nb.njit(cache=True)
-def manning_implicit(v, h, n_manning, dt, g, depth_floor):
+def manning_implicit(
+    v: np.ndarray, h: np.ndarray, n_manning: float, dt: float, g: float, depth_floor: float
+) -> None:
     """Semi-implicit Manning friction, in place.
 
     .. math::
@@ -397,7 +416,7 @@ COVER = 0.85  # a kernel is full when the next site beyond its farthest neighbou
 
 
 @nb.njit(cache=True)
-def lattice_normalisation(q, dim):
+def lattice_normalisation(q: float, dim: int) -> float:
     """:math:`1 / \\sum_k W(|k|, q)` over the unit Cartesian lattice (the seeding lattice).
 
     The cubic spline is not an exact partition of unity on a lattice (1.0035 at
@@ -417,7 +436,16 @@ def lattice_normalisation(q, dim):
 
 
 @nb.njit(cache=True, parallel=True)
-def full_kernel(x, l, deficit, moments, start, nbr, n_target, l_factor):
+def full_kernel(
+    x: np.ndarray,
+    l: np.ndarray,
+    deficit: np.ndarray,
+    moments: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+    n_target: int,
+    l_factor: float,
+) -> None:
     """Clear the flat-bed flag ``moments[:, 2]`` of particles whose kernel is not full.
 
     Along the outward direction :math:`n = -D_i/|D_i|` the farthest neighbour j must
@@ -451,8 +479,23 @@ def full_kernel(x, l, deficit, moments, start, nbr, n_target, l_factor):
 
 @nb.njit(cache=True, parallel=True)
 def bulk_rates(
-    x, v, V, h, l, moments, fk, grad_eta, accel, dlnh, start, nbr, n_target, g, c, depth_floor
-):
+    x: np.ndarray,
+    v: np.ndarray,
+    V: np.ndarray,
+    h: np.ndarray,
+    l: np.ndarray,
+    moments: np.ndarray,
+    fk: np.ndarray,
+    grad_eta: np.ndarray,
+    accel: np.ndarray,
+    dlnh: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+    n_target: int,
+    g: float,
+    c: float,
+    depth_floor: float,
+) -> np.ndarray:
     """Conservative pressure and summation-depth rate in the wet flat-bed bulk, in place.
 
     ``moments`` (all particles, ghosts included) and ``fk`` come from :func:`water_rates`

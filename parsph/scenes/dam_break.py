@@ -18,7 +18,7 @@ A_i = V_i / h_i (must be <= 0.03).  About 5 s (dry) and 15 s (wet) on a laptop c
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,7 +33,7 @@ class _DamBreak(BuiltinScene):
     h_right = 0.0
     defaults = {"spacing": 0.02, "t_end": 2.0, "h_left": 1.0}
 
-    def scene_dict(self, p):
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         regions = [{"kind": "box", "lo": [-10.0], "hi": [0.0], "depth": p["h_left"]}]
         if self.h_right > 0:
             regions.append({"kind": "all", "depth": self.h_right * p["h_left"]})
@@ -46,10 +46,10 @@ class _DamBreak(BuiltinScene):
             "params": {"h_left": p["h_left"]},
         }
 
-    def exact_depth(self, sim, x):
+    def exact_depth(self, sim: Simulation, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def metrics(self, sim, state):
+    def metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict]:
         lay = sim.water
         he = self.exact_depth(sim, lay.x[:, 0])
         area = lay.V / lay.h
@@ -57,7 +57,7 @@ class _DamBreak(BuiltinScene):
         m = {"l1_depth_error_rel": err, "mass_rel_change": {"water": mass_rel_change(sim, state)}}
         return m, {"l1_depth_error_rel": {"max": 0.03}, "mass_rel_change": {"max": 1e-12}}
 
-    def exact_profile(self, sim):
+    def exact_profile(self, sim: Simulation) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         x = np.linspace(-10.0, 20.0, 3001)
         return {"exact": (x, self.exact_depth(sim, x))}
 

@@ -148,23 +148,23 @@ class _OpenScene(BuiltinScene):
 
     gauge_names: tuple[str, ...] = ()
 
-    def companion(self, p) -> dict | None:
+    def companion(self, p: dict[str, Any]) -> dict | None:
         """Scene of the run the metrics compare with (``eta_c``), or None."""
         return None
 
-    def second_companion(self, p) -> dict | None:
+    def second_companion(self, p: dict[str, Any]) -> dict | None:
         """Scene of a run shown beside the others in the plot only (``eta_c2``), or None."""
         return None
 
-    def companion_points(self, p) -> list:
+    def companion_points(self, p: dict[str, Any]) -> list:
         """Points sampled in the companion run besides the gauges (``eta_cx``)."""
         return []
 
-    def labels(self, p) -> dict[str, str]:
+    def labels(self, p: dict[str, Any]) -> dict[str, str]:
         """Legend of the plot: the run, the companion and the second companion."""
         return {"main": "open boundary", "comp": "wall", "comp2": ""}
 
-    def start(self, sim):
+    def start(self, sim: Simulation) -> dict[str, Any]:
         p = self.params(dict(sim.scene.params))
         state = super().start(sim)
         state.update(p=p, t=[], eta=[], eta_c=[], eta_c2=[], labels=self.labels(p))
@@ -179,7 +179,7 @@ class _OpenScene(BuiltinScene):
         self.on_step(sim, state)
         return state
 
-    def checkpoint_state(self, state):
+    def checkpoint_state(self, state: dict[str, Any]) -> dict[str, Any]:
         """The state with each companion simulation as its particles and integrator
         state (:meth:`Companion.checkpoint_state`)."""
         out = dict(state)
@@ -188,7 +188,7 @@ class _OpenScene(BuiltinScene):
                 out[key] = state[key].checkpoint_state()
         return out
 
-    def restore_state(self, sim, stored):
+    def restore_state(self, sim: Simulation, stored: dict[str, Any]) -> dict[str, Any]:
         state = dict(stored)
         p = state["p"]
         for key, scene in (("comp", self.companion(p)), ("comp2", self.second_companion(p))):
@@ -196,7 +196,7 @@ class _OpenScene(BuiltinScene):
                 state[key] = Companion.restored(scene, state[key])
         return state
 
-    def on_step(self, sim, state):
+    def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         if not state["gauges"]:
             return
         state["t"].append(sim.t)
@@ -212,21 +212,23 @@ class _OpenScene(BuiltinScene):
                     state["eta_cx"].append(values[ng:])
 
     @staticmethod
-    def track_level(sim, state, level: float) -> None:
+    def track_level(sim: Simulation, state: dict[str, Any], level: float) -> None:
         """Running maximum of |eta - level| over the water (still-water cases)."""
         lay = sim.water
         if state["p"]["case"] == "still" and lay.n:
             dev = float(np.abs(lay.h + sim.elevation(lay.x) - level).max())
             state["level_dev"] = max(state["level_dev"], sim.seam.max(dev))
 
-    def budget_metrics(self, sim, state):
+    def budget_metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict, dict]:
         """Volume budget metrics of every case: ``(metrics, references, budget)``."""
         bud = volume_budget(sim)
         m = {"volume_budget_error_rel": bud["error_rel"], "volume_out": bud["volume_out"]}
         return m, {"volume_budget_error_rel": {"max": 1e-12}}, bud
 
     @staticmethod
-    def still_metrics(sim, state, bud, m, ref) -> None:
+    def still_metrics(
+        sim: Simulation, state: dict[str, Any], bud: dict, m: dict, ref: dict
+    ) -> None:
         """Level and volume change of a reservoir at rest between open lines."""
         v0 = sim.volume0["water"]
         m.update(
@@ -235,18 +237,18 @@ class _OpenScene(BuiltinScene):
         )
         ref.update(level_change_max={"max": 1e-3}, volume_change_rel={"max": 1e-4})
 
-    def series(self, state):
+    def series(self, state: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         t = np.asarray(state["t"])
         eta = np.asarray(state["eta"])
         eta_c = np.asarray(state["eta_c"]) if state["eta_c"] else None
         return t, eta, eta_c
 
     @staticmethod
-    def series2(state):
+    def series2(state: dict[str, Any]) -> np.ndarray | None:
         """Gauge series of the second companion, or None."""
         return np.asarray(state["eta_c2"]) if state.get("eta_c2") else None
 
-    def plot(self, sim, state, out_dir):
+    def plot(self, sim: Simulation, state: dict[str, Any], out_dir: Path) -> list[Path]:
         paths = super().plot(sim, state, out_dir)
         if not state["t"]:
             return paths
