@@ -222,7 +222,7 @@ def checks() -> None:
     # second-order error here is 5e-6 of the exact value)
     theta = math.radians(31.0)
     for delta in (5.0, 13.0):
-        a, exact = _submerged_wedge(theta, delta, 0.5)
+        a, exact = submerged_wedge(theta, delta, 0.5)
         assert abs(a - exact) <= 1e-4 * exact, f"submerged wedge, delta {delta}: {a} vs {exact}"
         print(
             f"check: submerged flat-topped wedge, delta {delta:g} deg: acceleration "
@@ -230,9 +230,14 @@ def checks() -> None:
         )
 
 
-def _submerged_wedge(theta: float, delta: float, r: float) -> tuple[float, float]:
+def submerged_wedge(theta: float, delta: float, r: float, pore: bool = True) -> tuple[float, float]:
     """(measured, exact) horizontal acceleration at the middle of a submerged
-    flat-topped wedge on a uniform slope of ``theta`` (rad), over 0.05 s."""
+    flat-topped wedge on a uniform slope of ``theta`` (rad), over 0.05 s.
+
+    Exact: the dry wedge's under (1 - r) g, :math:`(1 - r) g \\cos\\theta
+    (\\sin^3\\theta - \\cos\\theta \\tan\\delta)`, or 0 where that is negative
+    (README "Slopes"); ``pore=False`` solves the equations before the correction.
+    """
     tan_t = math.tan(theta)
     s = TwoLayerGrid(
         0.0,
@@ -242,6 +247,7 @@ def _submerged_wedge(theta: float, delta: float, r: float) -> tuple[float, float
         lambda x: np.full_like(x, -tan_t),
         r,
         delta,
+        pore=pore,
     )
     top = tan_t * 3.0  # the wedge's flat top, over 1 <= x <= 3
     s.hs = np.where((s.x > 1.0) & (s.x < 3.0), top - s.Z, 0.0)

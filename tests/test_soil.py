@@ -607,6 +607,29 @@ def test_a_submerged_flat_topped_mass_is_the_dry_one_under_reduced_gravity():
     assert np.abs(s.v[mid]).max() == 0.0
 
 
+def test_the_grid_cross_check_solves_the_corrected_submerged_pressure():
+    """The finite-volume solver of ``benchmarks/fv_two_layer.py`` (nothing shared with
+    parsph but the equations) has the same pore-water correction: the submerged
+    flat-topped wedge of the test above moves at the exact (1 - r) g acceleration on
+    its grid (second order: 5e-6 of it measured), stays at rest at 13 deg, and
+    without the correction is pushed as parsph's was (0.834 against 0.259 m/s^2)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    from fv_bouchut import submerged_wedge
+
+    th = math.radians(31.0)
+    a, exact = submerged_wedge(th, 5.0, 0.5)
+    assert exact == pytest.approx(0.2591123, rel=1e-6)
+    assert a == pytest.approx(exact, rel=1e-4)
+    assert submerged_wedge(th, 13.0, 0.5) == (0.0, 0.0)
+    old, _ = submerged_wedge(th, 5.0, 0.5, pore=False)
+    kappa = math.cos(th) ** 2
+    push = 0.5 * 9.81 * kappa * (1 - kappa) * math.tan(th)  # r g kappa (1 - kappa) tan
+    assert old == pytest.approx(exact + push, rel=1e-3)
+
+
 def test_follow_bed_turns_the_velocity_onto_the_new_bed():
     """1D cases by hand (README "Curved beds"): concave kinks lose the normal part of
     the along-bed velocity, convex ones keep the speed, a plane changes nothing."""
