@@ -279,8 +279,9 @@ class TwoLayerGrid:
     def pressure_factors(self, hw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The soil's K_p at the cells and faces under the water depths ``hw``.
 
-        :math:`K_p = (1 - s) \\kappa^2 + s K_l` with s = r in a submerged cell
-        (h_w > DRY), 0 in a dry one; a face takes the mean s of its two cells.
+        :math:`K_p = (1 - s) K_p^{dry} + s K_l` (``K_p^{dry}`` = kappa^2 with parsph's
+        factors) with s = r in a submerged cell (h_w > DRY), 0 in a dry one; a
+        face takes the mean s of its two cells.
         """
         s = np.where(hw > DRY, self.r, 0.0)
         sf = np.empty(self.n + 1)
