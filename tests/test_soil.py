@@ -329,7 +329,7 @@ def test_bouchut_lake_table_1():
 @pytest.mark.xfail(
     strict=True,
     reason="measured 0.4293 m (-2.2 %; the leading crest near x = 9 m); the crest near "
-    "x = 7.8 m is converged at 0.4266 m, the leading one 0.4305 m at 0.00125 m; see CHANGELOG",
+    "x = 7.8 m is converged at 0.4266 m, the leading one 0.4307 m at 0.00125 m; see CHANGELOG",
 )
 def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
     """Table 1's wave height, 0.439 m within 1 %, at a water spacing of 0.0025 m (soil at
@@ -337,10 +337,11 @@ def test_bouchut_lake_wave_is_table_1s_once_the_water_is_resolved():
     3 s was 0.4271 / 0.4308 / 0.4331 / 0.4353 / 0.4367 m before ``numerics.sparse_fill``
     (README validation table); now (with it and with the water's load fading at its
     edge) 0.4262 / 0.4264 / 0.4270 / 0.4291 / 0.4339 m, and with the submerged soil's
-    pore water pressing with kappa (README "Slopes") 0.4262 / 0.4264 / 0.4272 / 0.4293 m
-    at the first four.  Of the two crests at 3 s the
+    pore water pressing with kappa (README "Slopes") 0.4262 / 0.4264 / 0.4272 / 0.4293 /
+    0.4357 m (the last again one particle of the shoreline pair, its partner 0.3846 m;
+    the crest at x = 9.08 m 0.4307 m).  Of the two crests at 3 s the
     one near x = 7.8 m is converged (0.4266 m), the leading one near x = 9 m grows
-    slowly with resolution (0.4210 m at 0.02 m to 0.4305 m at 0.00125 m), and at
+    slowly with resolution (0.4210 m at 0.02 m to 0.4307 m at 0.00125 m), and at
     0.00125 m the highest is one particle of a pair over the deposit at the shoreline
     (0.4339 m, its partner 0.3846 m; the 0.4310 m quoted at 0.0025 m before the fade
     was a shoreline particle too; CHANGELOG).  The runout
