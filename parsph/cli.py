@@ -29,6 +29,14 @@ def _count(lowest: int):
     return parse
 
 
+def _folder(text: str) -> Path:
+    """argparse type: an output folder; an empty value (an unset ``$OUT`` in a job
+    script) is refused rather than taken as the working directory."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a folder, got an empty value")
+    return Path(text)
+
+
 def _seconds(positive: bool):
     """argparse type: a finite time in s, > 0 (``positive``) or >= 0."""
 
@@ -136,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
         default=DEFAULT_SCENE,
         help=f"built-in scene name or TOML file (default: {DEFAULT_SCENE})",
     )
-    r.add_argument("--out", type=Path, default=None, help="output folder (default runs/SCENE)")
+    r.add_argument("--out", type=_folder, default=None, help="output folder (default runs/SCENE)")
     r.add_argument(
         "--set",
         dest="sets",
@@ -160,7 +168,7 @@ def _parser() -> argparse.ArgumentParser:
         "--until", type=_seconds(True), default=None, metavar="T", help="new end time (s)"
     )
     rs.add_argument(
-        "--out", type=Path, default=None, help="output folder (default: the checkpoint's run)"
+        "--out", type=_folder, default=None, help="output folder (default: the checkpoint's run)"
     )
     _add_run_control(rs)
     return p
@@ -280,9 +288,6 @@ def _run(args) -> int:
                 if not folder.is_dir():
                     raise SceneError("--out", f"{folder} exists and is not a folder")
                 break
-        from parsph.simulation import check_ranks
-
-        check_ranks(resolved.scene, seam.size)  # every rank decides alike: no abort needed
         _prepare_folder(seam, out, remove)
     except (SceneError, ValueError, CheckpointError) as err:
         return _error(seam, err)
@@ -388,21 +393,25 @@ def _same_scene(out: Path, scene, base_dir: Path | None = None) -> bool:
     return _recorded_differences(out, scene, base_dir) == []
 
 
-def _check_fresh_folder(out: Path, overwrite: bool, why: str = "") -> list[Path]:
+def _check_fresh_folder(
+    out: Path, overwrite: bool, why: str = "", resume_hint: bool = True
+) -> list[Path]:
     """A run starting at t = 0 in ``out``: refuse a folder that holds an earlier run
-    (:func:`parsph.run.previous_run`) unless ``overwrite``; what to remove first."""
+    (:func:`parsph.run.previous_run`) unless ``overwrite``; what to remove first
+    (nothing where no earlier run is found: ``--overwrite`` never touches a folder
+    of other files)."""
     from parsph.run import previous_run, run_outputs
     from parsph.scene import SceneError
 
     found = previous_run(out)
     if found and not overwrite:
+        hint = "--resume continues it from its newest checkpoint, " if resume_hint else ""
         raise SceneError(
             "--out",
             f"{out} holds an earlier run ({', '.join(found)}) {why}".rstrip()
-            + "; --resume continues it from its newest checkpoint, --overwrite replaces "
-            "it, or choose another --out",
+            + f"; {hint}--overwrite replaces it, or choose another --out",
         )
-    return run_outputs(out) if overwrite else []
+    return run_outputs(out) if overwrite and found else []
 
 
 def _check_restart_folder(out: Path, ck, overwrite: bool) -> list[Path]:
@@ -415,7 +424,7 @@ def _check_restart_folder(out: Path, ck, overwrite: bool) -> list[Path]:
     from parsph.scene import SceneError
 
     if Path(out).resolve() != run_folder(ck.path).resolve():
-        return _check_fresh_folder(out, overwrite)
+        return _check_fresh_folder(out, overwrite, resume_hint=False)  # restart: no --resume
     later = [p for p in list_checkpoints(Path(out) / "checkpoints") if _step(p) > ck.step]
     if later and not overwrite:
         raise SceneError(

@@ -431,7 +431,11 @@ class OpenNetwork:
         if band <= self._band:
             keep = self._cand["dist"] < band
             return {key: a[keep] for key, a in self._cand.items()}
-        band = max(band, 1.25 * self._band)
+        self._grow(max(band, 1.25 * self._band))
+        return self.buffer(band)  # the band asked for, whatever the cache holds
+
+    def _grow(self, band: float) -> None:
+        """Fill the cache with the lattice points outside the network within ``band``."""
         dx, lo = self.dx, self.lo
         idx = []
         ends = self.p0 + self.length[:, None] * self.t
@@ -456,7 +460,6 @@ class OpenNetwork:
             "foot": np.ascontiguousarray(foot[sel]),
             "inward": np.ascontiguousarray(inward[sel]),
         }
-        return self.buffer(band)
 
 
 class InflowLine:
@@ -552,6 +555,20 @@ class OpenBoundaries:
     def __bool__(self) -> bool:
         return bool(self.lines or self.inflows)
 
+    @staticmethod
+    def halo_width(reach: float) -> float:
+        """Halo width a layer with open lines needs, so that its star-state fits see the
+        same particles on every rank.
+
+        A buffer point within ``reach`` of an owned particle lies within ``reach`` of
+        the network (the band), so its foot point is within ``2 reach`` of the owned
+        particle; the fit is centred up to ``INNER_DEPTH * reach`` further inside and
+        takes particles within ``reach`` of its centre.  (An owned particle's own foot
+        is closer.)  With the layer's halo of one reach, a line that crosses a strip
+        cut gave fits that differed between ranks (2D, 2 ranks: 5e-8 m in the depths
+        after 2 s; ``tests/test_strips.py``)."""
+        return (3.0 + INNER_DEPTH) * reach
+
     @property
     def volume_out(self) -> float:
         """Volume (local to this rank) removed through open lines so far."""
@@ -630,7 +647,9 @@ class OpenBoundaries:
             depth = STAR_DEPTH if depth is None else depth
             centre = pts + depth * reach * inward
             lt = np.full(m, STAR_LENGTH * reach)
-        l_max = float(fields["l"].max())
+        # cells from the global reach, not from these particles' largest l: the same
+        # grid, hence the same neighbour order and sums, on every rank
+        l_max = max(float(fields["l"].max()), reach / SUPPORT)
         cell = SUPPORT * 0.5 * (float(lt.max()) + l_max) * (1.0 + 1e-12)
         cells = build_cells(x, fields["gid"], np.zeros(self.dim), cell)
         start, nbr = neighbour_list(centre, lt, x, fields["l"], cells, exclude_self=False)
@@ -640,10 +659,14 @@ class OpenBoundaries:
         return out[:, 0], out[:, 1:], grad, ok
 
     # -------------------------------------------------------------- ghosts
-    def with_ghosts(self, own: dict, reach: float, t: float) -> tuple[dict, float]:
+    def with_ghosts(
+        self, own: dict, reach: float, t: float, seam: Seam | None = None
+    ) -> tuple[dict, float]:
         """``own`` followed by the open-line ghosts and the inflow buffers; the pair reach.
 
         Owned particles stay first.  Walls may mirror the result again (corners).
+        ``seam``: the run's seam (collective then), so that an inflow's interior
+        state comes from the rank whose region holds its fit (default: serial).
         """
         parts = [own]
         n = len(own["x"])
@@ -655,7 +678,7 @@ class OpenBoundaries:
             if g is not None:
                 parts.append(g)
         for inf in self.inflows:
-            self._inflow_state(inf, own, reach, t)
+            self._inflow_state(inf, own, reach, t, seam)
             r_in = max(reach, SUPPORT * inf.l_factor * inf.dx)
             g = self._buffer(inf, own, r_in)
             if g is not None:
@@ -750,8 +773,17 @@ class OpenBoundaries:
         g["l"] = np.full(m, self.l_factor * net.dx)
         return g
 
-    def _inflow_state(self, inf: InflowLine, own: dict, reach: float, t: float) -> None:
-        """Set (h_in, u_in) of ``inf`` at ``t`` (once per time: a buffer is fixed in a step)."""
+    def _inflow_state(
+        self, inf: InflowLine, own: dict, reach: float, t: float, seam: Seam | None = None
+    ) -> None:
+        """Set (h_in, u_in) of ``inf`` at ``t`` (once per time: a buffer is fixed in a step).
+
+        Where the hydrograph leaves the depth or the discharge free, the outgoing
+        invariant comes from the interior state fitted one reach inside the line's
+        middle.  Under a ``seam`` (collective) every rank takes that fit from the rank
+        whose region holds its centre, which sees all of its particles: the inflow's
+        state is the same on every rank and the serial one.
+        """
         if inf.state_t == t:
             return
         g = self.g
@@ -759,13 +791,20 @@ class OpenBoundaries:
         q_set = series_value(inf.discharge, t)
         need_star = math.isnan(h_set) or math.isnan(q_set)
         r_star = math.nan
-        if need_star and len(own["x"]):
-            mid = inf.col_foot[len(inf.col_foot) // 2 : len(inf.col_foot) // 2 + 1]
-            eta_s, v_s, _, ok = self.star(own, mid, max(reach, 1e-300), inf.col_n[:1], INNER_DEPTH)
-            if ok[0]:
-                h_s = max(float(eta_s[0] - self.elevation(mid)[0]), 0.0)
+        if need_star and (seam is not None or len(own["x"])):
+            j = len(inf.col_foot) // 2
+            mid = inf.col_foot[j : j + 1]
+            n_in = inf.col_n[j : j + 1]
+            row = np.full((1, 2 + self.dim), np.nan)  # eta*, v*, ok
+            if len(own["x"]):
+                eta_s, v_s, _, ok = self.star(own, mid, max(reach, 1e-300), n_in, INNER_DEPTH)
+                row[0] = [eta_s[0], *v_s[0], float(ok[0])]
+            if seam is not None:
+                row = seam.pick(row, seam.owns(mid + INNER_DEPTH * reach * n_in))
+            if row[0, -1] > 0.0:
+                h_s = max(float(row[0, 0] - self.elevation(mid)[0]), 0.0)
                 if h_s > self.depth_floor:
-                    u_s = float(v_s[0] @ inf.col_n[len(inf.col_foot) // 2])
+                    u_s = float(row[0, 1:-1] @ n_in[0])
                     r_star = u_s - 2.0 * math.sqrt(g * h_s)  # outgoing invariant u - 2c
         if not math.isnan(h_set) and not math.isnan(q_set):
             h, u = h_set, q_set / max(h_set, self.depth_floor)
@@ -773,9 +812,11 @@ class OpenBoundaries:
             c = math.sqrt(g * h_set)
             u = r_star + 2.0 * c if not math.isnan(r_star) else c
             h = h_set
-        else:
+        elif q_set > 0.0:
             h = _depth_from_invariant(q_set, r_star, g)
             u = q_set / h
+        else:  # no discharge (a hydrograph at 0, or a ramp from 0): nothing flows in
+            h, u = 0.0, 0.0
         inf.h_in, inf.u_in = h, max(u, 0.0)
         inf.state_t = t
 

@@ -35,6 +35,7 @@ from parsph.scene import Scene, SceneError
 from parsph.scenes import BuiltinScene, mass_rel_change, registry
 from parsph.simulation import Simulation, SimulationError
 from parsph.stopping import StopRequest, WallClock
+from parsph.terrain import TerrainError
 
 if TYPE_CHECKING:
     from parsph.io.checkpoint import Checkpoint
@@ -174,11 +175,13 @@ RUN_OUTPUTS = (
     "snapshots",
     "checkpoints",
     "vtk",
-    "*.pvd",
+    "particles_*.pvd",
     "gauges.csv",
     "maxima",
     "failure.h5",
-    "*.png",
+    "profile*.png",  # the plots last (previous_run leaves them out): the scenes' names
+    "map*.png",
+    "reflection.png",
 )
 
 
@@ -189,11 +192,17 @@ def previous_run(out_dir: Path | str) -> list[str]:
     if not out_dir.is_dir():
         return []
     found = []
-    for pattern in RUN_OUTPUTS[:-1]:
+    for pattern in RUN_OUTPUTS[:-3]:
         for path in out_dir.glob(pattern):
-            if not path.is_dir() or any(path.iterdir()):
+            if not path.is_dir() or _holds_run_files(path):
                 found.append(path.name)
     return sorted(found)
+
+
+def _holds_run_files(folder: Path) -> bool:
+    """Whether ``folder`` (one of a run's folders) holds a file a run writes there."""
+    patterns = RUN_FOLDER_FILES.get(folder.name, ("*",))
+    return any(f.is_file() for p in patterns for f in folder.glob(p))
 
 
 def run_outputs(out_dir: Path | str) -> list[Path]:
@@ -201,13 +210,31 @@ def run_outputs(out_dir: Path | str) -> list[Path]:
     return [path for pattern in RUN_OUTPUTS for path in sorted(Path(out_dir).glob(pattern))]
 
 
-def clear_run(paths: list[Path]) -> None:
-    """Remove ``paths`` (files, or folders with what they hold): an earlier run's
-    outputs, :func:`run_outputs` (``parsph run --overwrite``)."""
-    import shutil
+#: What a run writes inside the folders of :data:`RUN_OUTPUTS` (glob patterns): all
+#: that :func:`clear_run` removes from them.
+RUN_FOLDER_FILES = {
+    "snapshots": ("snap_*.h5", "snap_*.h5.tmp"),
+    "checkpoints": ("ckpt_*.h5", ".ckpt_*.tmp-*"),
+    "vtk": ("particles_*.vtp", ".particles_*.tmp.vtp"),
+    "maxima": ("*.asc", "maxima.csv"),
+}
 
+
+def clear_run(paths: list[Path]) -> None:
+    """Remove ``paths``, an earlier run's outputs (:func:`run_outputs`, ``parsph run
+    --overwrite``): files, and from folders the files a run writes there
+    (:data:`RUN_FOLDER_FILES`), the folder itself only if that empties it, so that
+    a user's own files in them stay."""
     for path in paths:
-        shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+        if not path.is_dir():
+            path.unlink(missing_ok=True)
+            continue
+        for pattern in RUN_FOLDER_FILES.get(path.name, ()):
+            for f in path.glob(pattern):
+                if f.is_file():
+                    f.unlink(missing_ok=True)
+        if not any(path.iterdir()):
+            path.rmdir()
 
 
 def run_folder(checkpoint: Path | str) -> Path:
@@ -265,7 +292,14 @@ def resolve_checkpoint(
             raise SceneError(
                 what, f"{until} s is before the time of the newest checkpoint, {ck.t} s"
             )
-        scene = dataclasses.replace(scene, t_end=float(until))
+        # parsed again with the new end time: what depends on it is checked as for
+        # --set scene.t_end (the number of snapshot times, output.every)
+        from parsph.scene_io import scene_to_toml
+
+        scene = load_scene(
+            scene_to_toml(dataclasses.replace(scene, t_end=float(until))), base_dir=base_dir
+        )
+        scene = dataclasses.replace(scene, source=rec["source"])
     check_runtime(scene)
     scenes = registry()
     if rec["builtin"] and rec["builtin"] not in scenes:
@@ -561,15 +595,23 @@ def run(
         bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps, force=True)
         if status == "completed":
             write_output()
-    except SimulationError as err:
+    except (SimulationError, TerrainError) as err:
+        off_dem = isinstance(err, TerrainError)  # a particle ran off a DEM with no wall
+        if off_dem and seam.size > 1:  # one rank's: the job ends through MPI_Abort (README)
+            raise
         status, message = "failed", str(err)
+        if off_dem:
+            message = f"a particle left the terrain ({err}); walls or open lines keep it in"
         if root:
             write_snapshot_h5(
                 out_dir / "failure.h5",
                 t=sim.t,
                 step=sim.steps,
                 dim=sim.dim,
-                layers=_layers_out(sim),
+                # off the DEM there is no Z or surface: the particles' own fields
+                layers={n: lay.sort_by_gid() for n, lay in sim.layers.items()}
+                if off_dem
+                else _layers_out(sim),
                 attrs={"message": message},
             )
     finally:

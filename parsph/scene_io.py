@@ -105,7 +105,9 @@ File layout
                             #   coarsest layer spacing)
 
     [params]                # optional free-form parameters: numbers, strings,
-    emerged = false         #   booleans or flat arrays of them
+    emerged = false         #   booleans or flat arrays of them; centre_line (2D:
+                            #   the polyline the MPI strips follow, a flat array
+                            #   x0, y0, x1, y1, ... of >= 2 points) is checked
 
 Numbers: integers are accepted where floats are expected, booleans are not.
 Expressions are strings in the safe language of :mod:`parsph.expr`, in ``x``
@@ -1167,7 +1169,7 @@ def _parse_gauges(d: Mapping, dim: int, extent) -> tuple[Gauge, ...]:
         path = f"gauges[{k}]"
         gt = _table(g, path)
         _check_keys(gt, ("name", "position"), path)
-        name = _str(gt["name"], f"{path}.name") if "name" in gt else f"G{k + 1}"
+        name = _gauge_name(gt["name"], f"{path}.name") if "name" in gt else f"G{k + 1}"
         if any(other.name == name for other in gauges):
             raise SceneError(f"{path}.name", f"duplicate gauge name '{name}'")
         pos = _vector(_required(gt, "position", path), dim, f"{path}.position")
@@ -1179,6 +1181,21 @@ def _parse_gauges(d: Mapping, dim: int, extent) -> tuple[Gauge, ...]:
             )
         gauges.append(Gauge(name=name, position=pos))
     return tuple(gauges)
+
+
+def _gauge_name(value: Any, path: str) -> str:
+    """A gauge name: it heads columns of ``gauges.csv`` (``<name>_eta``, ...), so a
+    comma, a double quote or a control character (a newline) would corrupt the header."""
+    name = _str(value, path)
+    bad = sorted({c for c in name if c in ',"' or not c.isprintable()})
+    if bad:
+        shown = " ".join(repr(c) for c in bad)
+        raise SceneError(
+            path,
+            f"gauge name {name!r} contains {shown}: names head the columns of gauges.csv "
+            "and must not contain commas, double quotes or control characters (newlines)",
+        )
+    return name
 
 
 def _parse_dataclass(d: Mapping, key: str, cls: type) -> Any:
@@ -1279,9 +1296,40 @@ def _param_scalar(value: Any, path: str) -> Any:
     return _param_value(value, path)
 
 
-def _parse_params(d: Mapping) -> dict[str, Any]:
+def _parse_params(d: Mapping, dim: int) -> dict[str, Any]:
+    """The ``[params]`` table: free-form (numbers, strings, booleans or flat arrays of
+    them), but ``centre_line``, which the MPI strips read, is checked here, before a
+    run: a bad one failed only under ``mpiexec``."""
     table = _table(d.get("params", {}), "params")
-    return {str(k): _param_value(v, f"params.{k}") for k, v in table.items()}
+    params = {str(k): _param_value(v, f"params.{k}") for k, v in table.items()}
+    if "centre_line" in params:
+        _check_centre_line(params["centre_line"], dim)
+    return params
+
+
+def _check_centre_line(value: Any, dim: int) -> None:
+    """``params.centre_line``: a flat x0, y0, x1, y1, ... of at least two points, no two
+    consecutive ones equal (a segment of zero length has no direction), in 2D only."""
+    path = "params.centre_line"
+    if dim != 2:
+        raise SceneError(path, "a centre line (x, y points) is for 2D scenes only")
+    if not isinstance(value, tuple):
+        raise SceneError(
+            path, f"expected a flat array x0, y0, x1, y1, ... of numbers, got {_tname(value)}"
+        )
+    xs = [_float(v, f"{path}[{i}]") for i, v in enumerate(value)]
+    if len(xs) < 4 or len(xs) % 2:
+        raise SceneError(
+            path,
+            f"expected an even number (>= 4) of numbers, x0, y0, x1, y1, ... (at least two "
+            f"points), got {len(xs)}",
+        )
+    for i in range(2, len(xs), 2):
+        if xs[i - 2 : i] == xs[i : i + 2]:
+            raise SceneError(
+                path,
+                f"points {i // 2 - 1} and {i // 2} coincide at ({xs[i]:g}, {xs[i + 1]:g})",
+            )
 
 
 # ---------------------------------------------------------------------------
@@ -1365,7 +1413,7 @@ def scene_from_dict(
         output=_parse_output(
             d, t_end, terrain.extent, max(lay.spacing for lay in (water, soil) if lay is not None)
         ),
-        params=_parse_params(d),
+        params=_parse_params(d, dim),
         source=source,
     )
 

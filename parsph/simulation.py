@@ -129,18 +129,6 @@ class _SoilTop:
         return self.sim.terrain.elevation(p) + self.sim.soil_depth_at(p, self.ws)
 
 
-def check_ranks(scene: Scene, ranks: int) -> None:
-    """Raise ValueError if ``scene`` cannot run on ``ranks`` MPI ranks in this release.
-
-    Called by :class:`Simulation` and, before anything is written, by ``parsph run``.
-    """
-    if scene.inflow and ranks > 1:
-        raise ValueError(
-            "inflow lines run on one MPI rank only in this release (the inflow state is "
-            "not yet shared between strips); run without mpiexec"
-        )
-
-
 class Simulation:
     """A scene made runnable.  ``seam`` is the parallel seam (serial by default)."""
 
@@ -223,7 +211,6 @@ class Simulation:
         flows on across the line instead of ending there in a free front)."""
         if not (scene.open or scene.inflow):
             return {}
-        check_ranks(scene, self.seam.size)
         out = {}
         args = (self.dim, self.extent, self.elevation_clamped, self.g)
         if self.water is not None:
@@ -403,11 +390,14 @@ class Simulation:
         own = {"gid": lay.gid, "x": x, "v": v, "h": h, "V": lay.V, "l": l}
         if reach is None:
             reach = SUPPORT * self.seam.max(float(l.max()) if len(l) else 0.0)
-        halo = self.seam.halo(x, reach if width is None else max(width, reach))
+        width = reach if width is None else max(width, reach)
+        open_ = self.open.get(name) if open_ghosts else None
+        if open_ is not None and open_.lines:
+            width = max(width, open_.halo_width(reach))
+        halo = self.seam.halo(x, width)
         allf = {k: halo.extend(a) for k, a in own.items()}  # owned, then remote ghosts
         n_local = lay.n + halo.n_remote
         allf["src"] = np.arange(n_local, dtype=np.int64)
-        open_ = self.open.get(name) if open_ghosts else None
         if open_ is not None:
             bed = self.elevation(x)
             if under is not None:
@@ -415,7 +405,7 @@ class Simulation:
             allf["eta"] = halo.extend(bed + h)
             allf["fixed"] = np.zeros(n_local, bool)
             allf["mirror"] = np.ones(n_local, bool)  # buffers get False: they copy no particle
-            allf, reach = open_.with_ghosts(allf, reach, self.t)
+            allf, reach = open_.with_ghosts(allf, reach, self.t, self.seam)
             allf["fixed"][n_local:] = True
             allf["eta_fixed"] = allf.pop("eta")
         if len(self.walls):

@@ -1,10 +1,11 @@
-"""Stopping a run cleanly: signals (SIGTERM, SIGUSR1) and a wall-time limit.
+"""Stopping a run cleanly: signals (SIGTERM, SIGUSR1, SIGINT) and a wall-time limit.
 
 A signal only sets a flag; the run loop looks at it at the end of every step,
 and all ranks agree on it through the seam (:meth:`Seam.any`), so they write
 the same checkpoint and stop after the same step.  A batch system's warning
 signal (SLURM ``--signal=USR1@300``, or the SIGTERM at the time limit) thus
-ends the run with a checkpoint and status "checkpointed".
+ends the run with a checkpoint and status "checkpointed".  So does Ctrl-C
+(SIGINT) at a terminal; a second Ctrl-C interrupts at once (KeyboardInterrupt).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import time
 
 from numba.core import event
 
-STOP_SIGNALS = ("SIGTERM", "SIGUSR1")
+STOP_SIGNALS = ("SIGTERM", "SIGUSR1", "SIGINT")
 
 
 class _Compiles(event.Listener):
@@ -66,7 +67,7 @@ def parse_walltime(text: str) -> float:
 
 
 class StopRequest:
-    """A flag set by SIGTERM or SIGUSR1 (while :meth:`install` ed), or by hand.
+    """A flag set by SIGTERM, SIGUSR1 or SIGINT (while :meth:`install` ed), or by hand.
 
     Use as a context manager: the previous handlers come back on exit.
     """
@@ -83,7 +84,19 @@ class StopRequest:
         self.signal = self.signal or why
 
     def _handler(self, signum, frame) -> None:
-        self.request(signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if name == "SIGINT":
+            if self.signal == "SIGINT":  # the second Ctrl-C: do not wait for the step
+                raise KeyboardInterrupt
+            import sys
+
+            print(
+                "parsph: Ctrl-C: stopping after this step with a checkpoint "
+                "(Ctrl-C again to interrupt at once)",
+                file=sys.stderr,
+                flush=True,
+            )
+        self.request(name)
 
     def install(self) -> StopRequest:
         for name in STOP_SIGNALS:

@@ -741,9 +741,11 @@ def _parsph(*args: str) -> list[str]:
     return [sys.executable, "-m", "parsph.cli", *args]
 
 
-def test_sigterm_mid_run_checkpoints_and_exits_zero(tmp_path):
-    """A running ``parsph run`` gets SIGTERM: it ends after the current step with a valid
-    checkpoint, exit code 0 and status checkpointed; the restart completes the run."""
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_stop_signal_mid_run_checkpoints_and_exits_zero(tmp_path, sig):
+    """A running ``parsph run`` gets SIGTERM (a batch system) or SIGINT (Ctrl-C): it ends
+    after the current step with a valid checkpoint, exit code 0 and status
+    checkpointed; the restart completes the run."""
     out = tmp_path / "run"
     cmd = _parsph(
         "run", "dam-break-dry", "--out", str(out), "--set", "water.spacing=0.04",
@@ -757,14 +759,14 @@ def test_sigterm_mid_run_checkpoints_and_exits_zero(tmp_path):
             time.sleep(0.05)
         assert list_checkpoints(out), "the run wrote no periodic checkpoint"
         sent = time.monotonic()
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(getattr(signal, sig))
         stdout, stderr = p.communicate(timeout=60)
         took = time.monotonic() - sent
     finally:
         p.kill()
     assert p.returncode == 0, stderr.decode()
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "checkpointed" and "SIGTERM" in summary["message"]
+    assert summary["status"] == "checkpointed" and sig in summary["message"]
     ck = read_checkpoint(summary["checkpoint"])
     assert ck.step == summary["steps"] and ck.t == summary["t_end"] < 1000
     assert took < 30
@@ -777,6 +779,17 @@ def test_sigterm_mid_run_checkpoints_and_exits_zero(tmp_path):
     )
     assert r.returncode == 0, r.stderr.decode()
     assert json.loads((out / "summary.json").read_text())["status"] == "completed"
+
+
+def test_a_second_ctrl_c_interrupts_at_once():
+    """The first SIGINT only asks for a stop after the step; the second raises."""
+    with StopRequest() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)
+        assert stop.signal == "SIGINT"
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
 
 
 def test_walltime_stops_with_a_checkpoint(tmp_path):
@@ -862,6 +875,38 @@ def test_mpi_restart_equivalence_open_boundary(tmp_path_factory, writer):
         assert_same_run(base / "full", base / "serial", full, serial)
         assert_same_run(base / "full", base / "two", full, two)
         one = _restart(Path(late), base / "one")  # 2 -> 1
+        assert_same_run(base / "full", base / "one", full, one)
+    comm.Barrier()
+
+
+# a channel filling from an inflow and draining through an open end (1D)
+INFLOW = (
+    "inflow-channel",
+    {"params.spacing": "0.05", "params.length": "10", "params.gauge": "4", "scene.t_end": "8"},
+)
+
+
+@pytest.mark.mpi(min_size=2)
+def test_mpi_restart_equivalence_inflow(tmp_path_factory):
+    """2 -> 2 and 2 -> 1 ranks through an inflow (its rows made and its state shared
+    between the strips) and an open end, restarted while the channel fills: bitwise
+    equal to the 2-rank run, which is the serial run."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    seam = _mpi_seam()
+    base = Path(comm.bcast(str(tmp_path_factory.mktemp("mpi")) if comm.rank == 0 else None))
+    policy = CheckpointPolicy(every_steps=300, keep=0)
+    full = _run(INFLOW, base / "full", seam=seam, checkpoints=policy)
+    mid = comm.bcast(str(list_checkpoints(base / "full")[1]) if comm.rank == 0 else None)
+    two = _restart(Path(mid), base / "two", seam=seam, checkpoints=policy)
+    comm.Barrier()
+    if comm.rank == 0:
+        assert read_checkpoint(mid).simulation["open_water"]["inflows"][0]["rows_made"] > 0
+        serial = _run(INFLOW, base / "serial")
+        assert_same_run(base / "full", base / "serial", full, serial)
+        assert_same_run(base / "full", base / "two", full, two)
+        one = _restart(Path(mid), base / "one")  # 2 -> 1
         assert_same_run(base / "full", base / "one", full, one)
     comm.Barrier()
 

@@ -168,6 +168,19 @@ def test_restart_until_must_be_a_finite_time(tmp_path, capsys):
         assert "argument --until: must be a finite time > 0" in capsys.readouterr().err
 
 
+def test_restart_until_is_checked_as_a_new_end_time(tmp_path, capsys):
+    """``restart --until`` gets the checks of ``--set scene.t_end``: a new end time that
+    would write more than 1e5 snapshots is refused, before anything is written."""
+    out = tmp_path / "r"
+    args = ["run", "dam-break-dry", "--out", str(out), *FAST, "--set", "output.every=0.1"]
+    assert main([*args, "--checkpoint-every-steps", "5"]) == 0
+    capsys.readouterr()
+    assert main(["restart", str(out), "--until", "1e6", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "output.every" in err and "snapshots to t_end = 1e+06 s" in err
+    assert not (tmp_path / "b").exists()
+
+
 def test_out_that_is_a_file_is_an_error(tmp_path, capsys):
     afile = tmp_path / "afile"
     afile.write_text("mine")
@@ -217,6 +230,55 @@ def test_a_run_refuses_a_folder_holding_another_run(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["particles"] == {"water": 200}
     assert "spacing = 0.05" in (out / "scene.toml").read_text()
+
+
+def test_overwrite_leaves_a_folder_of_other_files_alone(tmp_path):
+    """--overwrite replaces an earlier run: in a folder that holds none it removes
+    nothing (a user's plots, .pvd files, folders named like a run's), and from a run's
+    folders only what a run writes there."""
+    out = tmp_path / "mine"
+    (out / "snapshots").mkdir(parents=True)
+    mine = [out / "holiday.png", out / "keep.pvd", out / "snapshots" / "notes.txt"]
+    for p in mine:
+        p.write_text("mine")
+    assert main(["run", "dam-break-dry", "--out", str(out), *FAST, "--overwrite"]) == 0
+    assert all(p.read_text() == "mine" for p in mine)
+    # now a run is there: --overwrite replaces its outputs, not the user's files
+    assert main(["run", "dam-break-dry", "--out", str(out), *FAST, "--overwrite"]) == 0
+    assert all(p.read_text() == "mine" for p in mine)
+    assert sorted(p.name for p in (out / "snapshots").glob("*.h5")) == ["snap_00000.h5"]
+
+
+def test_an_empty_out_is_refused(tmp_path, capsys, monkeypatch):
+    """``--out ""`` (an unset $OUT in a job script) does not mean the working folder."""
+    monkeypatch.chdir(tmp_path)
+    for cmd in (["run", "dam-break-dry"], ["restart", "nothing"]):
+        with pytest.raises(SystemExit) as e:
+            main([*cmd, "--out", "", "--quiet"])
+        assert e.value.code == 2
+        assert "--out: must name a folder, got an empty value" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_water_running_off_a_dem_ends_the_run_as_failed(tmp_path, capsys):
+    """A 2D scene on a 3 m x 3 m DEM with no walls: the water spreads past the grid's
+    edge.  The run ends with status failed, the reason and failure.h5, no traceback."""
+    (tmp_path / "flat.asc").write_text(
+        "ncols 3\nnrows 3\nxllcorner 0\nyllcorner 0\ncellsize 1\n" + "0 0 0\n" * 3
+    )
+    scene = tmp_path / "off.toml"
+    scene.write_text(
+        '[scene]\nname = "off"\ndim = 2\nt_end = 0.3\n[terrain]\ndem = "flat.asc"\n'
+        '[water]\nspacing = 0.1\n[[water.regions]]\nkind = "all"\nlevel = 0.3\n'
+    )
+    out = tmp_path / "run"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed"
+    assert "a particle left the terrain" in summary["message"]
+    assert "outside the grid extent" in summary["message"]
+    assert (out / "failure.h5").exists()
+    assert "Traceback" not in capsys.readouterr().err
 
 
 def test_resuming_a_completed_run_with_other_settings_is_refused(tmp_path, capsys):
@@ -353,7 +415,8 @@ def test_restart_beside_later_checkpoints_is_refused(tmp_path, capsys):
     other = tmp_path / "other"
     assert main(["restart", str(old), "--quiet", "--out", str(other)]) == 0
     assert main(["restart", str(old), "--quiet", "--out", str(other)]) == 2  # holds a run
-    assert "holds an earlier run" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "holds an earlier run" in err and "--resume" not in err  # restart has none
     assert main(["restart", str(old), "--quiet", "--overwrite"]) == 0
     assert sorted((out / "checkpoints").glob("ckpt_*.h5")) == [old]
     a = json.loads((out / "summary.json").read_text())

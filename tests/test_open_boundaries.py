@@ -278,6 +278,31 @@ def test_inflow_into_a_closed_channel():
     assert sim.volume("water") == pytest.approx(v0 + v_in, rel=1e-12)
 
 
+def test_an_inflow_hydrograph_from_zero_discharge():
+    """A discharge ramp from 0 (no flow, then 0.1 m^2/s after 1 s): nothing comes in
+    while the discharge is 0, then the inflow feeds the channel (before: a division
+    by the zero depth at the first step)."""
+    scene = scene_from_dict(
+        {
+            "scene": {"name": "ramp", "dim": 1, "t_end": 2.0},
+            "terrain": {"extent": [[0.0, 10.0]], "expr": "0.05*x"},
+            "water": {"spacing": 0.1, "regions": [{"kind": "all", "level": 0.3}]},
+            "walls": [{"points": [[0.0]]}],
+            "inflow": [{"points": [[10.0]], "discharge": [[0.0, 0.0], [1.0, 0.0], [1.5, 0.1]]}],
+        }
+    )
+    sim = Simulation(scene)
+    v0 = sim.volume("water")
+    while sim.t < 1.0:
+        sim.step(1.0)
+    assert sim.open_volumes("water")[1] == 0.0
+    while sim.t < scene.t_end:
+        sim.step(scene.t_end)
+    v_in = sim.open_volumes("water")[1]
+    assert v_in > 0.0
+    assert sim.volume("water") == pytest.approx(v0 + v_in, rel=1e-12)
+
+
 @pytest.mark.slow
 def test_reflection_1d_pulse():
     _, m, _ = simulate("reflection-1d")

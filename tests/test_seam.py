@@ -73,19 +73,38 @@ def test_cli_under_mpi_gives_the_serial_result_once(tmp_path, capsys):
 
 
 @pytest.mark.mpi(min_size=2)
-def test_cli_inflow_under_mpi_is_a_clean_error(tmp_path, capsys):
-    """Inflow lines run on one rank only: ``mpiexec -n 2 parsph run inflow-channel`` ends
-    with the reason on stderr and exit code 2 on every rank, no traceback, no output."""
+def test_cli_inflow_under_mpi_gives_the_serial_result(tmp_path):
+    """``mpiexec -n 2 parsph run inflow-channel``: the channel fills from its inflow and
+    drains through its open end, the strips re-cut as it fills, and both ranks take the
+    inflow's interior state from the rank whose region holds its fit.  The serial run's
+    numbers and steps, bit for bit."""
+    import json
+
     from mpi4py import MPI
 
     from parsph.cli import main
+    from parsph.parallel import SerialSeam
+    from parsph.run import resolve, run
 
-    out = MPI.COMM_WORLD.bcast(str(tmp_path / "inflow") if MPI.COMM_WORLD.rank == 0 else None)
-    assert main(["run", "inflow-channel", "--quiet", "--out", out]) == 2
-    err = capsys.readouterr().err
-    if MPI.COMM_WORLD.rank == 0:
-        assert "inflow lines run on one MPI rank only" in err and "Traceback" not in err
-    assert not Path(out).exists()
+    comm = MPI.COMM_WORLD
+    out = comm.bcast(str(tmp_path) if comm.rank == 0 else None)
+    sets = {"params.spacing": "0.05", "params.length": "10", "params.gauge": "4"}
+    sets["scene.t_end"] = "8.0"
+    args = ["run", "inflow-channel", "--quiet"]
+    for k, v in sets.items():
+        args += ["--set", f"{k}={v}"]
+    assert main(args + ["--out", out + "/mpi"]) == 0
+    comm.Barrier()
+    got = ref = None
+    if comm.rank == 0:
+        got = json.loads((Path(out) / "mpi" / "summary.json").read_text())
+        ref = run(resolve("inflow-channel", sets), Path(out) / "serial", seam=SerialSeam(),
+                  progress=False)  # fmt: skip
+        ref = json.loads(json.dumps(ref))
+    got, ref = comm.bcast((got, ref))  # every rank asserts: no rank left waiting
+    assert got["ranks"] == comm.size and got["status"] == "completed"
+    assert got["metrics"] == ref["metrics"] and got["steps"] == ref["steps"]
+    assert got["metrics"]["volume_in"] > 0.0 and got["metrics"]["volume_out"] > 0.0
 
 
 def test_runs_with_no_mpi_library(monkeypatch, tmp_path):

@@ -146,6 +146,25 @@ def test_soil_flowing_out_across_an_open_line_bitwise(tmp_path):
 
 
 @pytest.mark.mpi(min_size=2)
+def test_open_lines_crossing_a_cut_bitwise():
+    """2D, a hump spreading to open lines on all four sides of a square; the cut at
+    x = 8 m crosses the lines y = 0 and y = 16 m, so buffers and star-state fits near
+    the cut are evaluated on both ranks (before the layer's halo was widened for its
+    open lines, 5e-8 m apart in the depths after 2 s)."""
+    from mpi4py import MPI
+
+    n = MPI.COMM_WORLD.size
+    cuts = np.linspace(6.0, 10.0, n + 1)[1:-1] if n > 2 else [8.0]
+    sets = {
+        "params.case": "line45",
+        "params.spacing": "0.2",
+        "params.wall_case": "false",
+        "scene.t_end": "2.0",
+    }
+    _check_bitwise("reflection-2d", sets, cuts=cuts, imbalance=9e9)
+
+
+@pytest.mark.mpi(min_size=2)
 def test_thacker_2d_bitwise_with_particles_crossing_the_cut():
     """2D water over a paraboloid, walls all round, strips along x cut through the basin."""
     from mpi4py import MPI

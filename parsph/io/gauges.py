@@ -20,6 +20,12 @@ class GaugeRecorder:
 
     def __init__(self, names: list[str], quantities: list[str]) -> None:
         self.names = [str(n) for n in names]
+        for n in self.names:  # a scene's names are checked (parsph.scene_io): CSV header
+            if any(c in ',"' or not c.isprintable() for c in n):
+                raise ValueError(
+                    f"gauge name {n!r}: a comma, double quote or control character "
+                    "would corrupt the gauges.csv header"
+                )
         self.quantities = [str(q) for q in quantities]
         self._t: list[float] = []
         self._values: list[np.ndarray] = []

@@ -174,7 +174,7 @@ def hyperbolicity_start(sim: Simulation) -> dict:
     need not converge with resolution.
     """
     return {
-        "volume": sim.seam.sum(float(sim.soil.V.sum())),
+        "volume": sim.seam.ordered_total(sim.soil.gid, sim.soil.V),
         "fraction": 0.0,
         "t_fraction": 0.0,
         "growth": 0.0,
@@ -185,7 +185,10 @@ def hyperbolicity_update(sim: Simulation, h: dict, t0: float = 0.0) -> None:
     """Measure the state of ``sim`` into ``h`` (collective); times from ``t0``."""
     growth = sim.interface_growth()
     h["growth"] = max(h["growth"], sim.seam.max(float(growth.max(initial=0.0))))
-    frac = sim.seam.sum(float(sim.soil.V[growth > 0.0].sum())) / h["volume"]
+    # in gid order, so that the fraction (and the time of its maximum) is the same
+    # on any number of ranks
+    frac = sim.seam.ordered_total(sim.soil.gid, np.where(growth > 0.0, sim.soil.V, 0.0))
+    frac /= h["volume"]
     if frac > h["fraction"]:
         h["fraction"], h["t_fraction"] = frac, sim.t - t0
 

@@ -90,11 +90,28 @@ class BouchutLake(BuiltinScene):
         "drag": 0.0,
     }
 
-    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
-        if p["right_end"] not in ("open", "wall"):
-            from parsph.scene import SceneError
+    # (the allowed range in words, the test) of each numeric parameter
+    RANGES = {
+        "soil_spacing": ("> 0 m", lambda v: v > 0),
+        "water_spacing": ("> 0 m", lambda v: v > 0),
+        "delta": ("in [0, 90) degrees", lambda v: 0 <= v < 90),
+        "r": ("in (0, 1) (water / soil density: the soil is the heavier)", lambda v: 0 < v < 1),
+        "length": ("> 8 m (the lake reaches from x = 5 m, gauges at 6 and 8 m)", lambda v: v > 8),
+        "t_end": ("> 0 s", lambda v: v > 0),
+        "drag": (">= 0", lambda v: v >= 0),
+    }
 
+    def _check(self, p: dict[str, Any]) -> None:
+        from parsph.scene import SceneError
+
+        if p["right_end"] not in ("open", "wall"):
             raise SceneError("params.right_end", "must be 'open' or 'wall'")
+        for key, (text, ok) in self.RANGES.items():
+            if not ok(p[key]):
+                raise SceneError(f"params.{key}", f"must be {text}, got {p[key]:g}")
+
+    def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
+        self._check(p)
         bed = "max(0, 1 - x/5)"
         c2 = repr(COS2)
         return {

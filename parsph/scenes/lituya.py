@@ -234,13 +234,11 @@ class Lituya(BuiltinScene):
         """(total, kinetic) energy of both layers, J per metre of width
         (:func:`parsph.scenes.particle_energies`)."""
         total = kinetic = 0.0
-        for name, lay in sim.layers.items():
-            if not lay.n:
-                continue
+        for name, lay in sim.layers.items():  # in gid order: the same sum on any ranks
             e, k = particle_energies(sim, name)
-            total += float(np.sum(e))
-            kinetic += float(np.sum(k))
-        return sim.seam.sum(total), sim.seam.sum(kinetic)
+            total += sim.seam.ordered_total(lay.gid, e)
+            kinetic += sim.seam.ordered_total(lay.gid, k)
+        return total, kinetic
 
     def wave(self, sim: Simulation, x_hi: float) -> tuple[float, float]:
         """Highest free surface over wet water in 0 <= x <= x_hi, and the highest run-up."""

@@ -139,6 +139,31 @@ class Companion:
         return comp
 
 
+def _check_params(p: dict[str, Any], cases: dict[str, tuple[str, ...]], ranges: dict) -> None:
+    """Raise a :class:`~parsph.scene.SceneError` naming the parameter for a
+    ``params.case`` not in ``cases``, a ``params.end`` not among that case's ends
+    (when ``p`` has one) or a number outside its range (``ranges``: key -> (the range
+    in words, its test))."""
+    from parsph.scene import SceneError
+
+    if "case" in p and p["case"] not in cases:
+        raise SceneError("params.case", f"unknown case '{p['case']}' ({', '.join(cases)})")
+    if "end" in p:
+        ends = cases[p["case"]]
+        if p["end"] not in ends:
+            raise SceneError(
+                "params.end",
+                f"unknown end '{p['end']}' of case '{p['case']}' (one of {', '.join(ends)})",
+            )
+    for key, (text, ok) in ranges.items():
+        if not ok(p[key]):
+            raise SceneError(f"params.{key}", f"must be {text}, got {p[key]:g}")
+
+
+def _pos(v: float) -> bool:
+    return v > 0
+
+
 def _gauge_eta(sim, pts) -> np.ndarray:
     return sim.sample(np.asarray(pts, float))[:, 0]
 
@@ -305,8 +330,19 @@ class Reflection1D(_OpenScene):
         "t_still": 100.0,
     }
     gauge_names = ("G1", "G2")
+    # the ends of each case: the pulse's right end open or a wall (its companion), the
+    # bore's channel open at 30 m or the 60 m reference (its companion)
+    CASES = {"pulse": ("open", "wall"), "bore": ("open", "long"), "still": ("open",)}
+    RANGES = {
+        "spacing": ("> 0 m", _pos),
+        "h0": ("> 0 m (the still depth)", _pos),
+        "amplitude": ("> 0 m (the incident crest)", _pos),
+        "width": ("> 0 m", _pos),
+        "t_still": ("> 0 s", _pos),
+    }
 
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
+        _check_params(p, self.CASES, self.RANGES)
         case = p["case"]
         h0 = p["h0"]
         if case == "pulse":
@@ -461,8 +497,20 @@ class Reflection2D(_OpenScene):
         "wall_case": True,
     }
     gauge_names = ("G1",)
+    # the ends of each case: the wave's line (or rim) open, a wall, or the reference run
+    CASES = {
+        "line45": ("open", "wall", "reference"),
+        "curved": ("open", "wall", "reference"),
+        "still": ("open",),
+    }
+    RANGES = {
+        **Reflection1D.RANGES,
+        "spacing_still": ("> 0 m", _pos),
+        "segments": (">= 3 (the curved rim, a closed polyline)", lambda v: v >= 3),
+    }
 
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
+        _check_params(p, self.CASES, self.RANGES)
         case, h0 = p["case"], p["h0"]
         hump = f"{h0} + {p['amplitude']}*exp(-((x-XC)**2 + (y-YC)**2)/{p['width']}**2)"
         if case in ("line45", "curved") and p["end"] == "reference":
@@ -720,7 +768,24 @@ class InflowChannel(_OpenScene):
     def normal_depth(self, p: dict[str, Any]) -> float:
         return (p["discharge"] * p["manning"] / math.sqrt(p["slope"])) ** 0.6
 
+    RANGES = {
+        "discharge": ("> 0 m^2/s", _pos),
+        "slope": ("> 0 (the bed falls towards the outflow)", _pos),
+        "manning": ("> 0 s/m^(1/3)", _pos),
+        "length": ("> 0 m", _pos),
+        "spacing": ("> 0 m", _pos),
+        "t_end": ("> 0 s", _pos),
+    }
+
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
+        _check_params(p, {}, self.RANGES)
+        if not 0 < p["gauge"] < p["length"]:
+            from parsph.scene import SceneError
+
+            raise SceneError(
+                "params.gauge",
+                f"must lie in the channel, (0, {p['length']:g}) m, got {p['gauge']:g}",
+            )
         L = p["length"]
         return {
             "scene": {"name": self.name, "dim": 1, "t_end": p["t_end"]},

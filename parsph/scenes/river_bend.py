@@ -57,7 +57,26 @@ class RiverBend(BuiltinScene):
         "segments": 24,
     }
 
+    def _check(self, p: dict[str, Any]) -> None:
+        from parsph.scene import SceneError
+
+        checks = [
+            ("spacing", "> 0 m", p["spacing"] > 0),
+            ("r_in", "> 0 m", p["r_in"] > 0),
+            ("r_out", f"> r_in = {p['r_in']:g} m", p["r_out"] > p["r_in"]),
+            ("drop", "> 0 m (the bed falls along the bend)", p["drop"] > 0),
+            ("level", "> 0 m (above the bed's lowest point, Z = 0)", p["level"] > 0),
+            ("soil_depth", "> 0 m", p["soil_depth"] > 0),
+            ("delta", "in [0, 90) degrees", 0 <= p["delta"] < 90),
+            ("t_end", "> 0 s", p["t_end"] > 0),
+            ("segments", ">= 1 (straight segments of each bank)", p["segments"] >= 1),
+        ]
+        for key, text, ok in checks:
+            if not ok:
+                raise SceneError(f"params.{key}", f"must be {text}, got {p[key]:g}")
+
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
+        self._check(p)
         q = math.pi / 2
         n = int(p["segments"])
         r_in, r_out = p["r_in"], p["r_out"]

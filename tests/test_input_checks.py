@@ -1,0 +1,206 @@
+"""Bad user input gives one clear error naming the field (``parsph: error: ...``, exit
+2), not a traceback or a silent default: a scene file's ``params.centre_line``,
+built-in scene parameters, the reflection scenes' ``params.end`` and gauge names."""
+
+import pytest
+
+from parsph.cli import main
+from parsph.io.gauges import GaugeRecorder
+from parsph.run import resolve
+from parsph.scene import SceneError
+from parsph.scene_io import scene_from_dict
+
+LAKE_1D = {
+    "scene": {"name": "small-lake", "dim": 1, "t_end": 1.0},
+    "terrain": {"extent": [[0.0, 10.0]], "expr": "0"},
+    "water": {"spacing": 0.5, "regions": [{"kind": "all", "level": 0.5}]},
+    "walls": [{"points": [[0.0]]}, {"points": [[10.0]]}],
+    "gauges": [{"name": "G1", "position": [5.0]}],
+}
+
+BASIN_2D = {
+    "scene": {"name": "small-basin", "dim": 2, "t_end": 1.0},
+    "terrain": {"extent": [[0.0, 10.0], [0.0, 4.0]], "expr": "0"},
+    "water": {"spacing": 0.5, "regions": [{"kind": "all", "level": 0.5}]},
+}
+
+LAKE_TOML = """\
+[scene]
+name = "small-lake"
+dim = 1
+t_end = 1.0
+
+[terrain]
+extent = [[0.0, 10.0]]
+expr = "0"
+
+[water]
+spacing = 0.5
+
+[[water.regions]]
+kind = "all"
+level = 0.5
+
+[[gauges]]
+name = GAUGE
+position = [5.0]
+"""
+
+
+def _field(fn, *args, **kw) -> SceneError:
+    with pytest.raises(SceneError) as info:
+        fn(*args, **kw)
+    return info.value
+
+
+def _cli_error(capsys, args: list[str]) -> str:
+    """``parsph run ARGS`` must exit 2 with one ``parsph: error:`` line, no traceback."""
+    assert main(["run", *args, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "parsph: error:" in err and "Traceback" not in err, err
+    return err
+
+
+# ---------------------------------------------------------------------------
+# [params] of a scene file
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "value, match",
+    [
+        ([1, 2, 3], "even number (>= 4)"),
+        ([1, 2], "even number (>= 4)"),
+        ("abc", "expected a flat array"),
+        (1.5, "expected a flat array"),
+        ([0, 2, "x", 2], "expected a number"),
+        ([0, 2, True, 2], "expected a number"),
+        ([0, 2, 5, 2, 5, 2, 10, 2], "coincide"),
+    ],
+)
+def test_centre_line_must_be_a_flat_array_of_points(value, match):
+    err = _field(scene_from_dict, {**BASIN_2D, "params": {"centre_line": value}})
+    assert err.field.startswith("params.centre_line") and match in err.problem, err
+
+
+def test_centre_line_is_accepted_in_2d_only():
+    line = [0.0, 2.0, 10.0, 2.0]
+    s = scene_from_dict({**BASIN_2D, "params": {"centre_line": line}})
+    assert s.params["centre_line"] == tuple(line)
+    err = _field(scene_from_dict, {**LAKE_1D, "params": {"centre_line": line}})
+    assert err.field == "params.centre_line" and "2D" in err.problem
+
+
+def test_centre_line_set_on_a_scene_file_is_checked_before_the_run(tmp_path, capsys):
+    out = ["--out", str(tmp_path / "run")]
+    scene = tmp_path / "basin.toml"
+    text = LAKE_TOML.replace("GAUGE", '"G1"').replace("dim = 1", "dim = 2")
+    text = text.replace("[[0.0, 10.0]]", "[[0.0, 10.0], [0.0, 4.0]]")
+    scene.write_text(text.replace("position = [5.0]", "position = [5.0, 2.0]"))
+    for value in ("[1,2,3]", "abc"):
+        err = _cli_error(capsys, [str(scene), "--set", f"params.centre_line={value}", *out])
+        assert "'params.centre_line" in err
+
+
+# ---------------------------------------------------------------------------
+# Built-in scene parameters
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "scene, key, value, match",
+    [
+        ("bouchut-lake", "r", "0", "in (0, 1)"),
+        ("bouchut-lake", "r", "1", "in (0, 1)"),
+        ("bouchut-lake", "r", "-0.5", "in (0, 1)"),
+        ("bouchut-lake", "length", "7", "> 8 m"),
+        ("bouchut-lake", "soil_spacing", "0", "> 0"),
+        ("bouchut-lake", "delta", "90", "[0, 90)"),
+        ("bouchut-lake", "drag", "-1", ">= 0"),
+        ("reflection-1d", "h0", "0", "> 0"),
+        ("reflection-1d", "h0", "-1", "> 0"),
+        ("reflection-1d", "amplitude", "0", "> 0"),
+        ("reflection-1d", "width", "0", "> 0"),
+        ("reflection-1d", "spacing", "0", "> 0"),
+        ("reflection-2d", "h0", "0", "> 0"),
+        ("reflection-2d", "segments", "2", ">= 3"),
+        ("reflection-2d", "spacing_still", "0", "> 0"),
+        ("inflow-channel", "slope", "0", "> 0"),
+        ("inflow-channel", "manning", "0", "> 0"),
+        ("inflow-channel", "discharge", "0", "> 0"),
+        ("inflow-channel", "gauge", "30", "in the channel"),
+        ("river-bend", "segments", "-3", ">= 1"),
+        ("river-bend", "segments", "0", ">= 1"),
+        ("river-bend", "r_out", "1.5", "> r_in"),
+        ("river-bend", "r_in", "0", "> 0"),
+        ("river-bend", "level", "0", "> 0"),
+        ("river-bend", "soil_depth", "0", "> 0"),
+    ],
+)
+def test_builtin_parameter_out_of_range_names_it(scene, key, value, match):
+    err = _field(resolve, scene, {f"params.{key}": value})
+    assert err.field == f"params.{key}" and match in err.problem, err
+
+
+@pytest.mark.parametrize(
+    "scene, setting",
+    [
+        ("bouchut-lake", "params.r=0"),
+        ("reflection-1d", "params.h0=0"),
+        ("inflow-channel", "params.slope=0"),
+        ("inflow-channel", "params.manning=0"),
+        ("river-bend", "params.segments=-3"),
+    ],
+)
+def test_builtin_parameter_out_of_range_is_a_cli_error(tmp_path, capsys, scene, setting):
+    out = tmp_path / "run"
+    err = _cli_error(capsys, [scene, "--set", setting, "--out", str(out)])
+    assert f"'{setting.split('=')[0]}'" in err
+    assert not out.exists()
+
+
+def test_reflection_ends_are_checked_per_case(tmp_path, capsys):
+    bad = [
+        ("reflection-1d", {"params.end": "foo"}),
+        ("reflection-1d", {"params.end": "long"}),  # the bore's reference, not the pulse's
+        ("reflection-1d", {"params.case": "bore", "params.end": "wall"}),
+        ("reflection-1d", {"params.case": "still", "params.end": "wall"}),
+        ("reflection-2d", {"params.end": "wal"}),
+        ("reflection-2d", {"params.case": "still", "params.end": "reference"}),
+    ]
+    for scene, sets in bad:
+        err = _field(resolve, scene, sets)
+        assert err.field == "params.end" and "unknown end" in err.problem, err
+    for scene, sets in [
+        ("reflection-1d", {"params.end": "wall", "params.compare": "false"}),
+        ("reflection-1d", {"params.case": "bore", "params.end": "long"}),
+        ("reflection-2d", {"params.end": "reference"}),
+        ("reflection-2d", {"params.case": "curved", "params.end": "wall"}),
+    ]:
+        resolve(scene, sets)
+    out = ["--out", str(tmp_path / "run")]
+    err = _cli_error(capsys, ["reflection-2d", "--set", "params.end=wal", *out])
+    assert "'params.end': unknown end 'wal'" in err and "open, wall, reference" in err
+
+
+# ---------------------------------------------------------------------------
+# Gauge names
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["a,b", 'a"b', "a\nb", "a\rb", "a\tb"])
+def test_gauge_name_that_would_corrupt_the_csv_header_is_refused(name):
+    gauges = [{"name": "ok", "position": [2.0]}, {"name": name, "position": [5.0]}]
+    d = {**LAKE_1D, "gauges": gauges}
+    err = _field(scene_from_dict, d)
+    assert err.field == "gauges[1].name" and "gauges.csv" in err.problem, err
+    with pytest.raises(ValueError, match="gauges.csv"):
+        GaugeRecorder(["ok", name], ["eta", "h"])
+
+
+def test_gauge_name_with_a_comma_in_a_scene_file_is_a_cli_error(tmp_path, capsys):
+    scene = tmp_path / "lake.toml"
+    scene.write_text(LAKE_TOML.replace("GAUGE", '"a,b"'))
+    err = _cli_error(capsys, [str(scene), "--out", str(tmp_path / "run")])
+    assert "'gauges[0].name'" in err and "commas" in err
+    assert scene_from_dict({**LAKE_1D, "gauges": [{"name": "x 8.5 (m)", "position": [5.0]}]})
