@@ -17,9 +17,15 @@ At a corner, images of images across the other wall fill the diagonal region.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from parsph.scene import Wall
 
 GHOST_STRIDE = np.int64(1) << np.int64(36)  # ghost gid = gid + code(walls) * stride
 
@@ -87,7 +93,9 @@ def _reflect_kernel(x_old, x, v, p0, n, t, length):
 class Walls:
     """All reflective walls of a scene."""
 
-    def __init__(self, walls, dim: int, extent):
+    def __init__(
+        self, walls: Iterable[Wall], dim: int, extent: Sequence[tuple[float, float]]
+    ) -> None:
         self.dim = dim
         self.segments: list[Segment] = []
         for wall in walls:

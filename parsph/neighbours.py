@@ -89,9 +89,15 @@ class NeighbourSearch:
         self._buf = np.empty(0, np.int64)  # reused between calls: no fresh pages per search
 
     def __call__(
-        self, x_t, l_t, x_s, l_s, cells: CellList, exclude_self: bool = True,
+        self,
+        x_t: np.ndarray,
+        l_t: np.ndarray | None,
+        x_s: np.ndarray,
+        l_s: np.ndarray,
+        cells: CellList,
+        exclude_self: bool = True,
         scatter: bool = False,
-    ):  # fmt: skip
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Neighbours of targets ``x_t`` among sources ``x_s``; returns ``(start, nbr)``.
 
         With ``exclude_self`` the targets are the first ``len(x_t)`` sources and

@@ -104,6 +104,8 @@ from parsph.neighbours import build_cells, neighbour_list
 if TYPE_CHECKING:
     from parsph.parallel import Seam
     from parsph.particles import Layer
+    from parsph.scene import Inflow
+    from parsph.scene import OpenLine as OpenLineSpec
 
 STAR_DEPTH = 0.0  # centre of the star-state fit, in units of the reach inside the line
 INNER_DEPTH = 1.0  # the same for supercritical outflow and for the inflows' interior state
@@ -266,6 +268,7 @@ class Polyline:
     def from_points(
         cls, points: Sequence[Sequence[float]], dim: int, extent: Sequence[tuple[float, float]]
     ) -> Polyline:
+        """The segments through ``points`` (1D: the point, normal towards the extent's middle)."""
         pts = np.asarray(points, float)
         if dim == 1:
             mid = 0.5 * (extent[0][0] + extent[0][1])
@@ -336,7 +339,9 @@ def nearest_point(
 class OpenLine:
     """One absorbing (or outflow) line with its still-water level ``level`` (series)."""
 
-    def __init__(self, spec, dim: int, extent, index: int):
+    def __init__(
+        self, spec: OpenLineSpec, dim: int, extent: Sequence[tuple[float, float]], index: int
+    ) -> None:
         self.geom = Polyline.from_points(spec.points, dim, extent)
         self.level = spec.level
         self.absorbing = getattr(spec, "treatment", "absorbing") == "absorbing"
@@ -367,7 +372,13 @@ class OpenNetwork:
     water next to an open line sees a complete, regular kernel.
     """
 
-    def __init__(self, lines, dim: int, extent, spacing: float):
+    def __init__(
+        self,
+        lines: Sequence[OpenLine],
+        dim: int,
+        extent: Sequence[tuple[float, float]],
+        spacing: float,
+    ) -> None:
         self.dim = dim
         self.dx = float(spacing)
         self.lo = np.array([e[0] for e in extent], float)
@@ -465,7 +476,15 @@ class OpenNetwork:
 class InflowLine:
     """A prescribed inflow: a depth and/or discharge hydrograph on a line, fed by a buffer."""
 
-    def __init__(self, spec, dim: int, extent, index: int, spacing: float, l_factor: float):
+    def __init__(
+        self,
+        spec: Inflow,
+        dim: int,
+        extent: Sequence[tuple[float, float]],
+        index: int,
+        spacing: float,
+        l_factor: float,
+    ) -> None:
         self.geom = Polyline.from_points(spec.points, dim, extent)
         self.depth = spec.depth
         self.discharge = spec.discharge
@@ -498,6 +517,7 @@ class InflowLine:
         return range(self.rows_made, max(last, self.rows_made))
 
     def row_distance(self, r: int) -> float:
+        """Signed distance (m) of buffer row ``r`` inside the line (< 0: still behind it)."""
         return (self.advance - r - 0.5) * self.dx
 
 
@@ -523,17 +543,17 @@ class OpenBoundaries:
 
     def __init__(
         self,
-        lines,
-        inflows,
+        lines: Sequence[OpenLineSpec],
+        inflows: Sequence[Inflow],
         dim: int,
-        extent,
-        elevation,
+        extent: Sequence[tuple[float, float]],
+        elevation: Callable[[np.ndarray], np.ndarray],
         g: float,
         spacing: float,
         l_factor: float,
         depth_floor: float = 1e-6,
         absorbing: bool = True,
-    ):
+    ) -> None:
         self.dim = dim
         self.elevation = elevation
         self.g = g

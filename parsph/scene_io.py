@@ -1448,6 +1448,7 @@ def load_scene(
         For unreadable files, TOML syntax errors and invalid fields.
     """
     text, file_dir = _read_source(path_or_text)
+    text = text.removeprefix("\ufeff")  # a byte-order mark (Windows editors): not TOML
     if base_dir is None:
         base_dir = file_dir
     try:

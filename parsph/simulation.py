@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -40,6 +41,9 @@ from parsph.physics import coupling, soil, water
 from parsph.scene import Scene
 from parsph.seeding import seed_layer
 from parsph.terrain import make_terrain
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 LAYERS = ("water", "soil")
 SPREAD_CAP = 4.0  # an isolated particle spreads to at most this many seeding smoothing lengths
@@ -132,7 +136,7 @@ class _SoilTop:
 class Simulation:
     """A scene made runnable.  ``seam`` is the parallel seam (serial by default)."""
 
-    def __init__(self, scene: Scene, seam: Seam | None = None, base_dir=None):
+    def __init__(self, scene: Scene, seam: Seam | None = None, base_dir: Path | str | None = None):
         self.scene = scene
         self.seam = seam or SerialSeam()
         self.dim = scene.dim
@@ -252,9 +256,11 @@ class Simulation:
 
     # ------------------------------------------------------------------ helpers
     def smoothing_length(self, V: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Smoothing lengths :math:`k (V/h)^{1/d}` of volumes ``V`` and depths ``h`` (h floored)."""
         return water.smoothing_length(V, h, self.num.l_factor, self.dim, self.num.depth_floor)
 
     def elevation(self, x: np.ndarray) -> np.ndarray:
+        """Terrain elevation Z at positions ``x`` (n, dim), shape (n,)."""
         return self.terrain.elevation(x)
 
     def elevation_clamped(self, x: np.ndarray) -> np.ndarray:

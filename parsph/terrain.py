@@ -206,7 +206,11 @@ def read_esri_ascii(path: str | Path, *, allow_nodata: bool = True) -> EsriGrid:
     """
     path = Path(path)
     name = str(path)
-    if not path.is_file():
+    if path.is_dir():
+        raise TerrainError(f"{name}: is a folder, not an ESRI ASCII grid file")
+    if path.exists() and not path.is_file():
+        raise TerrainError(f"{name}: not a regular file (an ESRI ASCII grid file is needed)")
+    if not path.exists():
         raise TerrainError(f"{name}: file not found")
     try:
         lines = path.read_text().splitlines()

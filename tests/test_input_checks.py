@@ -204,3 +204,14 @@ def test_gauge_name_with_a_comma_in_a_scene_file_is_a_cli_error(tmp_path, capsys
     err = _cli_error(capsys, [str(scene), "--out", str(tmp_path / "run")])
     assert "'gauges[0].name'" in err and "commas" in err
     assert scene_from_dict({**LAKE_1D, "gauges": [{"name": "x 8.5 (m)", "position": [5.0]}]})
+
+
+def test_a_scene_file_saved_with_a_byte_order_mark_loads(tmp_path):
+    """Windows editors may start a UTF-8 file with a BOM, which TOML does not allow:
+    it is dropped (before: 'invalid TOML: Invalid statement (at line 1, column 1)')."""
+    from parsph.scene_io import load_scene
+
+    path = tmp_path / "bom.toml"
+    path.write_text(LAKE_TOML.replace("GAUGE", '"G1"'), encoding="utf-8-sig")
+    assert path.read_bytes().startswith(b"\xef\xbb\xbf")
+    assert load_scene(path).name == "small-lake"

@@ -376,6 +376,8 @@ def test_dem_scene(tmp_path):
 
 def test_dem_errors(tmp_path):
     _err(_dem_scene("missing.asc"), "terrain.dem", "file not found", base_dir=tmp_path)
+    (tmp_path / "grids").mkdir()
+    _err(_dem_scene("grids"), "terrain.dem", "is a folder, not an ESRI", base_dir=tmp_path)
     (tmp_path / "nan.asc").write_text(
         "ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999\n"
         "-9999 -9999\n-9999 -9999\n"

@@ -34,6 +34,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from parsph.parallel import Seam
     from parsph.simulation import Simulation
 
@@ -63,7 +65,9 @@ class Maxima:
         The layers present (``"water"``, ``"soil"``).
     """
 
-    def __init__(self, extent, cell: float, layers) -> None:
+    def __init__(
+        self, extent: Sequence[tuple[float, float]], cell: float, layers: Iterable[str]
+    ) -> None:
         if not cell > 0:
             raise ValueError(f"cell must be > 0, got {cell}")
         self.lo = np.array([float(a) for a, _ in extent])

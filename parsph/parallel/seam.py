@@ -11,6 +11,8 @@ import numpy as np
 if TYPE_CHECKING:
     from mpi4py import MPI
 
+    from parsph.parallel.strips import StripSeam
+
 _T = TypeVar("_T")
 
 
@@ -140,7 +142,13 @@ class Halo:
     The serial halo has no peers and :meth:`extend` returns its argument.
     """
 
-    def __init__(self, seam=None, peers=(), send=(), recv=()):
+    def __init__(
+        self,
+        seam: StripSeam | None = None,
+        peers: Sequence[int] = (),
+        send: Sequence[np.ndarray] = (),
+        recv: Sequence[int] = (),
+    ) -> None:
         self.seam = seam
         self.peers = list(peers)
         self.send = list(send)
@@ -190,7 +198,7 @@ class MpiSeam(Seam):
     """MPI implementation (mpi4py).  Reductions are done in rank order on rank 0
     and broadcast, so sums do not depend on the MPI library's reduction tree."""
 
-    def __init__(self, comm=None):
+    def __init__(self, comm: MPI.Comm | None = None) -> None:
         from mpi4py import MPI
 
         self.MPI = MPI

@@ -44,11 +44,14 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
 from parsph.parallel.seam import NO_HALO, Halo, MpiSeam, ReplicatedSeam, Seam
+
+if TYPE_CHECKING:
+    from mpi4py import MPI
 
 log = logging.getLogger("parsph.parallel")
 
@@ -136,7 +139,12 @@ class StripSeam(MpiSeam):
 
     decomposed = True
 
-    def __init__(self, comm=None, imbalance: float = 0.10, cuts=None):
+    def __init__(
+        self,
+        comm: MPI.Comm | None = None,
+        imbalance: float = 0.10,
+        cuts: Sequence[float] | None = None,
+    ) -> None:
         super().__init__(comm)
         self.imbalance = imbalance
         self.line: np.ndarray | None = None  # centre line (m, 2), or None: straight axis
