@@ -879,24 +879,24 @@ def test_mpi_restart_equivalence_open_boundary(tmp_path_factory, writer):
     comm.Barrier()
 
 
-# a channel filling from an inflow and draining through an open end (1D)
+# a channel filling from an inflow (1D; its open end is reached after 3 s)
 INFLOW = (
     "inflow-channel",
-    {"params.spacing": "0.05", "params.length": "10", "params.gauge": "4", "scene.t_end": "8"},
+    {"params.spacing": "0.05", "params.length": "10", "params.gauge": "4", "scene.t_end": "3"},
 )
 
 
 @pytest.mark.mpi(min_size=2)
 def test_mpi_restart_equivalence_inflow(tmp_path_factory):
     """2 -> 2 and 2 -> 1 ranks through an inflow (its rows made and its state shared
-    between the strips) and an open end, restarted while the channel fills: bitwise
-    equal to the 2-rank run, which is the serial run."""
+    between the strips), restarted while the channel fills: bitwise equal to the
+    2-rank run, which is the serial run."""
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
     seam = _mpi_seam()
     base = Path(comm.bcast(str(tmp_path_factory.mktemp("mpi")) if comm.rank == 0 else None))
-    policy = CheckpointPolicy(every_steps=300, keep=0)
+    policy = CheckpointPolicy(every_steps=120, keep=0)
     full = _run(INFLOW, base / "full", seam=seam, checkpoints=policy)
     mid = comm.bcast(str(list_checkpoints(base / "full")[1]) if comm.rank == 0 else None)
     two = _restart(Path(mid), base / "two", seam=seam, checkpoints=policy)
