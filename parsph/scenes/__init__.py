@@ -141,6 +141,21 @@ def _typed(field: str, default: Any, value: Any) -> Any:
     return value
 
 
+def positive(v: float) -> bool:
+    """The test of a parameter that must be > 0 (for :func:`check_ranges`)."""
+    return v > 0
+
+
+def check_ranges(p: dict[str, Any], ranges: dict[str, tuple[str, Any]]) -> None:
+    """Raise a :class:`~parsph.scene.SceneError` naming the first parameter of ``p``
+    outside its range; ``ranges``: key -> (the range in words, its test)."""
+    from parsph.scene import SceneError
+
+    for key, (text, ok) in ranges.items():
+        if not ok(p[key]):
+            raise SceneError(f"params.{key}", f"must be {text}, got {p[key]:g}")
+
+
 def mass_rel_change(sim: Simulation, state: dict[str, Any], name: str = "water") -> float:
     """Relative error of the volume (mass) budget of layer ``name`` since the start.
 

@@ -59,10 +59,12 @@ import numpy as np
 
 from parsph.scenes import (
     BuiltinScene,
+    check_ranges,
     hyperbolicity_metrics,
     hyperbolicity_start,
     hyperbolicity_update,
     masses,
+    positive,
 )
 
 if TYPE_CHECKING:
@@ -92,12 +94,12 @@ class BouchutLake(BuiltinScene):
 
     # (the allowed range in words, the test) of each numeric parameter
     RANGES = {
-        "soil_spacing": ("> 0 m", lambda v: v > 0),
-        "water_spacing": ("> 0 m", lambda v: v > 0),
+        "soil_spacing": ("> 0 m", positive),
+        "water_spacing": ("> 0 m", positive),
         "delta": ("in [0, 90) degrees", lambda v: 0 <= v < 90),
         "r": ("in (0, 1) (water / soil density: the soil is the heavier)", lambda v: 0 < v < 1),
         "length": ("> 8 m (the lake reaches from x = 5 m, gauges at 6 and 8 m)", lambda v: v > 8),
-        "t_end": ("> 0 s", lambda v: v > 0),
+        "t_end": ("> 0 s", positive),
         "drag": (">= 0", lambda v: v >= 0),
     }
 
@@ -106,9 +108,7 @@ class BouchutLake(BuiltinScene):
 
         if p["right_end"] not in ("open", "wall"):
             raise SceneError("params.right_end", "must be 'open' or 'wall'")
-        for key, (text, ok) in self.RANGES.items():
-            if not ok(p[key]):
-                raise SceneError(f"params.{key}", f"must be {text}, got {p[key]:g}")
+        check_ranges(p, self.RANGES)
 
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         self._check(p)

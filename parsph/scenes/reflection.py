@@ -94,7 +94,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from parsph.scenes import BuiltinScene
+from parsph.scenes import BuiltinScene, check_ranges, positive
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -155,13 +155,7 @@ def _check_params(p: dict[str, Any], cases: dict[str, tuple[str, ...]], ranges: 
                 "params.end",
                 f"unknown end '{p['end']}' of case '{p['case']}' (one of {', '.join(ends)})",
             )
-    for key, (text, ok) in ranges.items():
-        if not ok(p[key]):
-            raise SceneError(f"params.{key}", f"must be {text}, got {p[key]:g}")
-
-
-def _pos(v: float) -> bool:
-    return v > 0
+    check_ranges(p, ranges)
 
 
 def _gauge_eta(sim, pts) -> np.ndarray:
@@ -334,11 +328,11 @@ class Reflection1D(_OpenScene):
     # bore's channel open at 30 m or the 60 m reference (its companion)
     CASES = {"pulse": ("open", "wall"), "bore": ("open", "long"), "still": ("open",)}
     RANGES = {
-        "spacing": ("> 0 m", _pos),
-        "h0": ("> 0 m (the still depth)", _pos),
-        "amplitude": ("> 0 m (the incident crest)", _pos),
-        "width": ("> 0 m", _pos),
-        "t_still": ("> 0 s", _pos),
+        "spacing": ("> 0 m", positive),
+        "h0": ("> 0 m (the still depth)", positive),
+        "amplitude": ("> 0 m (the incident crest)", positive),
+        "width": ("> 0 m", positive),
+        "t_still": ("> 0 s", positive),
     }
 
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
@@ -505,7 +499,7 @@ class Reflection2D(_OpenScene):
     }
     RANGES = {
         **Reflection1D.RANGES,
-        "spacing_still": ("> 0 m", _pos),
+        "spacing_still": ("> 0 m", positive),
         "segments": (">= 3 (the curved rim, a closed polyline)", lambda v: v >= 3),
     }
 
@@ -769,12 +763,12 @@ class InflowChannel(_OpenScene):
         return (p["discharge"] * p["manning"] / math.sqrt(p["slope"])) ** 0.6
 
     RANGES = {
-        "discharge": ("> 0 m^2/s", _pos),
-        "slope": ("> 0 (the bed falls towards the outflow)", _pos),
-        "manning": ("> 0 s/m^(1/3)", _pos),
-        "length": ("> 0 m", _pos),
-        "spacing": ("> 0 m", _pos),
-        "t_end": ("> 0 s", _pos),
+        "discharge": ("> 0 m^2/s", positive),
+        "slope": ("> 0 (the bed falls towards the outflow)", positive),
+        "manning": ("> 0 s/m^(1/3)", positive),
+        "length": ("> 0 m", positive),
+        "spacing": ("> 0 m", positive),
+        "t_end": ("> 0 s", positive),
     }
 
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from parsph.scenes import BuiltinScene, masses
+from parsph.scenes import BuiltinScene, check_ranges, masses, positive
 
 if TYPE_CHECKING:
     from parsph.simulation import Simulation
@@ -58,22 +58,21 @@ class RiverBend(BuiltinScene):
     }
 
     def _check(self, p: dict[str, Any]) -> None:
-        from parsph.scene import SceneError
-
-        checks = [
-            ("spacing", "> 0 m", p["spacing"] > 0),
-            ("r_in", "> 0 m", p["r_in"] > 0),
-            ("r_out", f"> r_in = {p['r_in']:g} m", p["r_out"] > p["r_in"]),
-            ("drop", "> 0 m (the bed falls along the bend)", p["drop"] > 0),
-            ("level", "> 0 m (above the bed's lowest point, Z = 0)", p["level"] > 0),
-            ("soil_depth", "> 0 m", p["soil_depth"] > 0),
-            ("delta", "in [0, 90) degrees", 0 <= p["delta"] < 90),
-            ("t_end", "> 0 s", p["t_end"] > 0),
-            ("segments", ">= 1 (straight segments of each bank)", p["segments"] >= 1),
-        ]
-        for key, text, ok in checks:
-            if not ok:
-                raise SceneError(f"params.{key}", f"must be {text}, got {p[key]:g}")
+        r_in = p["r_in"]
+        check_ranges(
+            p,
+            {
+                "spacing": ("> 0 m", positive),
+                "r_in": ("> 0 m", positive),
+                "r_out": (f"> r_in = {r_in:g} m", lambda v: v > r_in),
+                "drop": ("> 0 m (the bed falls along the bend)", positive),
+                "level": ("> 0 m (above the bed's lowest point, Z = 0)", positive),
+                "soil_depth": ("> 0 m", positive),
+                "delta": ("in [0, 90) degrees", lambda v: 0 <= v < 90),
+                "t_end": ("> 0 s", positive),
+                "segments": (">= 1 (straight segments of each bank)", lambda v: v >= 1),
+            },
+        )
 
     def scene_dict(self, p: dict[str, Any]) -> dict[str, Any]:
         self._check(p)
