@@ -98,7 +98,8 @@ class Walls:
     ) -> None:
         self.dim = dim
         self.segments: list[Segment] = []
-        for wall in walls:
+        self.wall_of: list[int] = []  # the scene's wall each segment belongs to
+        for k, wall in enumerate(walls):
             pts = np.asarray(wall.points, float)
             if dim == 1:
                 mid = 0.5 * (extent[0][0] + extent[0][1])
@@ -112,6 +113,31 @@ class Walls:
                         raise ValueError(f"wall segment of zero length at {tuple(a)}")
                     t = d / length
                     self.segments.append(Segment(a, t, np.array([-t[1], t[0]]), length))
+                    self.wall_of.append(k)
+            if dim == 1:
+                self.wall_of.append(k)
+
+    def facing_away(self, x: np.ndarray) -> list[int]:
+        """The 2D walls whose fluid side holds none of the points ``x`` (n, 2) that lie
+        beside them, while their other side holds some: reversed walls.
+
+        A point is beside a segment when its foot falls on the segment.  A wall acts
+        only on its fluid side (the left of its direction), so such a wall would
+        never touch the fluid it was drawn for.  1D walls face the middle of the
+        extent and are never reversed.
+        """
+        if self.dim != 2 or len(x) == 0:
+            return []
+        x = np.asarray(x, float).reshape(-1, 2)
+        fluid = np.zeros(max(self.wall_of, default=-1) + 1, bool)
+        other = np.zeros_like(fluid)
+        for k, seg in zip(self.wall_of, self.segments):
+            e = x - seg.p0
+            s = e @ seg.t
+            d = (e @ seg.n)[(s >= 0.0) & (s <= seg.length)]
+            fluid[k] |= bool(np.any(d > 0.0))
+            other[k] |= bool(np.any(d < 0.0))
+        return [int(k) for k in np.flatnonzero(other & ~fluid)]
 
     def __len__(self) -> int:
         return len(self.segments)

@@ -288,6 +288,7 @@ def _run(args) -> int:
                 if not folder.is_dir():
                     raise SceneError("--out", f"{folder} exists and is not a folder")
                 break
+        made = not out.exists()
         _prepare_folder(seam, out, remove)
     except (SceneError, ValueError, CheckpointError) as err:
         return _error(seam, err)
@@ -318,7 +319,9 @@ def _run(args) -> int:
             stop=stop,
             clock=clock,
         )
-    except CheckpointError as err:
+    except (CheckpointError, SceneError) as err:  # SceneError: what only the seeding shows
+        if isinstance(err, SceneError) and made and seam.is_root and not any(out.iterdir()):
+            out.rmdir()  # the folder this run made, still empty: the scene never started
         return _error(seam, err)
     except Exception as err:  # noqa: BLE001 -- one rank's error must end every rank
         if seam.size == 1:

@@ -879,6 +879,19 @@ class OpenBoundaries:
                 ts = min(ts, inf.l_factor * inf.dx / (c + inf.u_in))
         return ts
 
+    def leaving(self, x: np.ndarray) -> np.ndarray:
+        """Which positions ``x`` (n, dim) are outside an open line or behind an inflow
+        line: the particles :meth:`after_step` removes there."""
+        gone = np.zeros(len(x), bool)
+        if len(x) == 0:
+            return gone
+        if self.net is not None:
+            gone |= self.net.locate(x)[5]  # a particle leaves once its centre is outside
+        for inf in self.inflows:
+            _, d, along = inf.geom.nearest(x, 0.0)
+            gone |= (d < 0.0) & along
+        return gone
+
     def after_step(
         self,
         layer: Layer,
@@ -891,15 +904,7 @@ class OpenBoundaries:
 
         ``owns(x)`` says which new positions this rank owns (default: all).
         """
-        x = layer.x
-        gone = np.zeros(layer.n, bool)
-        if self.net is not None and layer.n:
-            gone |= self.net.locate(x)[5]  # a particle leaves once its centre is outside
-        for inf in self.inflows:
-            if layer.n == 0:
-                break
-            _, d, along = inf.geom.nearest(x, 0.0)
-            gone |= (d < 0.0) & along
+        gone = self.leaving(layer.x)
         if gone.any():
             self._out_parts.append(layer.V[gone].copy())
             layer.take(np.nonzero(~gone)[0])

@@ -596,22 +596,26 @@ def run(
         if status == "completed":
             write_output()
     except (SimulationError, TerrainError) as err:
-        off_dem = isinstance(err, TerrainError)  # a particle ran off a DEM with no wall
-        if off_dem and seam.size > 1:  # one rank's: the job ends through MPI_Abort (README)
+        # A SimulationError is raised on every rank together (Simulation._raise_pending),
+        # so the gather below is collective.  A TerrainError is a grid look-up off the
+        # DEM that the step's own check did not foresee: one rank's, serial only.
+        off_dem = isinstance(err, TerrainError)
+        if off_dem and seam.size > 1:  # the job ends through MPI_Abort
             raise
         status, message = "failed", str(err)
         if off_dem:
             message = f"a particle left the terrain ({err}); walls or open lines keep it in"
+        # off the DEM there is no Z or surface: the particles' own fields
+        layers = (
+            {n: lay.sort_by_gid() for n, lay in sim.layers.items()} if off_dem else _layers_out(sim)
+        )
         if root:
             write_snapshot_h5(
                 out_dir / "failure.h5",
                 t=sim.t,
                 step=sim.steps,
                 dim=sim.dim,
-                # off the DEM there is no Z or surface: the particles' own fields
-                layers={n: lay.sort_by_gid() for n, lay in sim.layers.items()}
-                if off_dem
-                else _layers_out(sim),
+                layers=layers,
                 attrs={"message": message},
             )
     finally:

@@ -69,7 +69,11 @@ File layout
     [[walls]]               # optional, repeated
     points = [[0.0]]        # 1D: one point; 2D: polyline [[x, y], ...], >= 2 points,
                             #   no point repeating the previous one; a wall must
-                            #   touch or cross the terrain extent
+                            #   touch or cross the terrain extent.  1D: the fluid is
+                            #   on the side of the extent's middle; 2D: on the left
+                            #   of the wall's direction (counter-clockwise around the
+                            #   fluid); a wall with particles beside it on its right
+                            #   only is refused when the run starts (reversed)
 
     [[open]]                # optional, repeated: open (absorbing) boundary lines
     points = [[40.0]]       # 1D: one point; 2D: polyline, >= 2 points; fluid side as walls;

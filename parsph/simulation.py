@@ -38,7 +38,7 @@ from parsph.open_boundaries import OpenBoundaries
 from parsph.parallel import Seam, SerialSeam
 from parsph.parallel.seam import NO_HALO, Halo
 from parsph.physics import coupling, soil, water
-from parsph.scene import Scene
+from parsph.scene import Scene, SceneError
 from parsph.seeding import seed_layer
 from parsph.terrain import make_terrain
 
@@ -164,6 +164,15 @@ class Simulation:
                 base_dir=base_dir, walls=self.walls,
             )  # fmt: skip
             self.layers = {"water": water_layer, **self.layers}
+        reversed_ = self.walls.facing_away(np.concatenate([lay.x for lay in self.layers.values()]))
+        if reversed_:
+            k = reversed_[0]
+            raise SceneError(
+                f"walls[{k}].points",
+                "every particle beside this wall is on its right, and a 2D wall holds "
+                "the fluid on its left (its points run counter-clockwise around the "
+                "fluid): reverse the order of its points",
+            )
         # every rank seeded every particle (same gids everywhere); keep this rank's share
         self._distribute()
         self.water = self.layers.get("water")
@@ -262,6 +271,12 @@ class Simulation:
     def elevation(self, x: np.ndarray) -> np.ndarray:
         """Terrain elevation Z at positions ``x`` (n, dim), shape (n,)."""
         return self.terrain.elevation(x)
+
+    def elevation_past_edge(self, x: np.ndarray) -> np.ndarray:
+        """Terrain elevation at ``x``; past the edge of a bounded terrain (a DEM), at the
+        nearest point of its grid.  An expression terrain is evaluated where asked, and
+        inside a DEM the clamp is the identity, to the bit."""
+        return self.terrain.elevation(self._clamp(x) if self.terrain.bounded else x)
 
     def elevation_clamped(self, x: np.ndarray) -> np.ndarray:
         """Terrain elevation at ``x`` moved into the terrain extent (for look-ups past an edge)."""
@@ -405,7 +420,7 @@ class Simulation:
         n_local = lay.n + halo.n_remote
         allf["src"] = np.arange(n_local, dtype=np.int64)
         if open_ is not None:
-            bed = self.elevation(x)
+            bed = self.elevation_past_edge(x)
             if under is not None:
                 bed = bed + self.soil_depth_at(x, under)
             allf["eta"] = halo.extend(bed + h)
@@ -437,9 +452,15 @@ class Simulation:
         return wk
 
     def own_elevation(self, wk: Work) -> np.ndarray:
-        """Terrain elevation of each entry's source particle (ghosts copy their source)."""
+        """Terrain elevation of each entry's source particle (ghosts copy their source).
+
+        A particle past the edge of a DEM in the middle of a step (leaving through an
+        open line there, or about to fail the end-of-step check,
+        :meth:`_check_on_terrain`) sees the elevation of the nearest grid point
+        (:meth:`elevation_past_edge`).
+        """
         n = wk.n_owned + wk.halo.n_remote
-        return wk.copy_local(self.elevation(wk.x[:n]))
+        return wk.copy_local(self.elevation_past_edge(wk.x[:n]))
 
     def _scatter(self, points: np.ndarray, other: Work):
         """Neighbours of ``points`` among the sources ``other`` whose kernels
@@ -523,7 +544,7 @@ class Simulation:
                 # the soil's open-line buffers copy no particle: their terrain and the
                 # water's load over them are taken where they are
                 z = z.copy()
-                z[fx] = self.elevation(ws.x[fx])
+                z[fx] = self.elevation_past_edge(ws.x[fx])
                 if ww is not None:
                     e, cover_b = self.water_surface_at(ws.x[fx], ww)
                     hw[fx] = cover_b * np.maximum(e - ws.eta_fixed[fx], 0.0)
@@ -852,8 +873,34 @@ class Simulation:
             self.dt_min = min(self.dt_min, dt)
         return dt
 
+    def _check_on_terrain(self, name: str, x) -> None:
+        """Note a particle past the edge of a bounded terrain (a DEM with no wall there)
+        at the end of a step, unless an open line of its layer removes it.
+
+        Noted, not raised: :meth:`_raise_pending` stops every rank together, where a
+        look-up off the grid would raise on the one rank that holds the particle, in
+        the middle of a collective.
+        """
+        if self._pending is not None or not self.terrain.bounded:
+            return
+        inside = self.terrain.contains(x)
+        open_ = self.open.get(name)
+        if open_ is not None and not inside.all():
+            inside |= open_.leaving(x)
+        if not inside.all():
+            i = int(np.argmin(inside))
+            gid = int(self.layers[name].gid[i])
+            box = " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in self.terrain.extent)
+            self._pending = (
+                f"a particle left the terrain: {name} particle gid={gid} at "
+                f"({', '.join(f'{c:g}' for c in np.atleast_1d(x[i]))}) is outside the "
+                f"grid extent {box} at t={self.t:.6g} s; walls or open lines keep it in",
+                {"gid": gid, "term": "terrain", "layer": name},
+            )
+
     def _check(self, name: str, x, v, h) -> None:
-        """Note a non-finite state or a non-positive depth (raised by :meth:`step`)."""
+        """Note a non-finite state, a non-positive depth or a position off a bounded
+        terrain (raised by :meth:`step`)."""
         self._check_term(name, x, x, f"{name} position update")
         self._check_term(name, x, v, f"{name} velocity update")
         self._check_term(name, x, h, f"{name} depth update")
@@ -864,6 +911,7 @@ class Simulation:
                 f"non-positive depth at t={self.t:.6g} s for {name} particle gid={gid}",
                 {"gid": gid, "term": "depth", "layer": name},
             )
+        self._check_on_terrain(name, x)
 
     # ------------------------------------------------------------------ diagnostics
     def volume(self, name: str = "water") -> float:

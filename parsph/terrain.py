@@ -73,6 +73,9 @@ class AnalyticTerrain:
         Domain; unbounded when omitted.
     """
 
+    #: The expression is defined everywhere: look-ups past ``extent`` are allowed.
+    bounded = False
+
     def __init__(self, expr_text: str, dim: int, extent: Extent | None = None):
         if dim not in (1, 2):
             raise TerrainError(f"dim must be 1 or 2, got {dim}")
@@ -332,6 +335,8 @@ class RasterTerrain:
     """
 
     dim = 2
+    #: No data past the grid: a look-up outside ``extent`` raises :class:`TerrainError`.
+    bounded = True
 
     def __init__(self, x0: float, y0: float, cellsize: float, Z: np.ndarray, name: str = "raster"):
         Z = np.asarray(Z, dtype=np.float64)

@@ -34,6 +34,20 @@ def simulate(name: str, **sets):
     return sim, metrics, refs
 
 
+def off_dem_scene(folder):
+    """A 2D scene on a 3 m x 3 m DEM with no walls: the water spreads past the grid's
+    edge within a few steps.  Writes ``flat.asc`` and ``off.toml`` into ``folder``."""
+    (folder / "flat.asc").write_text(
+        "ncols 3\nnrows 3\nxllcorner 0\nyllcorner 0\ncellsize 1\n" + "0 0 0\n" * 3
+    )
+    scene = folder / "off.toml"
+    scene.write_text(
+        '[scene]\nname = "off"\ndim = 2\nt_end = 0.3\n[terrain]\ndem = "flat.asc"\n'
+        '[water]\nspacing = 0.1\n[[water.regions]]\nkind = "all"\nlevel = 0.3\n'
+    )
+    return scene
+
+
 def still_beach(**numerics) -> Simulation:
     """Still water (level 0) on a 1:10 beach, 1D, spacing 0.1 m on [-3, 0] m, with
     ``numerics`` overrides; its shoreline particle is the last in x."""

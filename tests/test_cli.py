@@ -9,6 +9,8 @@ import pytest
 
 from parsph.cli import main
 
+from conftest import off_dem_scene
+
 SUMMARY_KEYS = {
     "scene",
     "version",
@@ -263,14 +265,7 @@ def test_an_empty_out_is_refused(tmp_path, capsys, monkeypatch):
 def test_water_running_off_a_dem_ends_the_run_as_failed(tmp_path, capsys):
     """A 2D scene on a 3 m x 3 m DEM with no walls: the water spreads past the grid's
     edge.  The run ends with status failed, the reason and failure.h5, no traceback."""
-    (tmp_path / "flat.asc").write_text(
-        "ncols 3\nnrows 3\nxllcorner 0\nyllcorner 0\ncellsize 1\n" + "0 0 0\n" * 3
-    )
-    scene = tmp_path / "off.toml"
-    scene.write_text(
-        '[scene]\nname = "off"\ndim = 2\nt_end = 0.3\n[terrain]\ndem = "flat.asc"\n'
-        '[water]\nspacing = 0.1\n[[water.regions]]\nkind = "all"\nlevel = 0.3\n'
-    )
+    scene = off_dem_scene(tmp_path)
     out = tmp_path / "run"
     assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 1
     summary = json.loads((out / "summary.json").read_text())
@@ -279,6 +274,30 @@ def test_water_running_off_a_dem_ends_the_run_as_failed(tmp_path, capsys):
     assert "outside the grid extent" in summary["message"]
     assert (out / "failure.h5").exists()
     assert "Traceback" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_a_reversed_wall_is_refused_before_the_run_starts(tmp_path, capsys, reverse):
+    """A 2D wall holds the fluid on its left.  A basin's wall drawn the other way round
+    would never touch the water: the run is refused, naming the wall, and leaves no
+    folder behind.  Drawn counter-clockwise, the same basin runs."""
+    pts = [[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0], [0.0, 0.0]]
+    scene = tmp_path / "basin.toml"
+    scene.write_text(
+        '[scene]\nname = "basin"\ndim = 2\nt_end = 0.01\n'
+        '[terrain]\nextent = [[0.0, 2.0], [0.0, 1.0]]\nexpr = "0"\n'
+        '[water]\nspacing = 0.1\n[[water.regions]]\nkind = "all"\ndepth = 0.1\n'
+        "[[walls]]\npoints = [[0.5, 0.0], [0.5, 1.0]]\n"  # a baffle, water on both sides
+        f"[[walls]]\npoints = {pts[::-1] if reverse else pts}\n"
+    )
+    out = tmp_path / "run"
+    code = main(["run", str(scene), "--out", str(out), "--quiet"])
+    if not reverse:
+        assert code == 0
+        return
+    assert code == 2 and not out.exists()
+    err = capsys.readouterr().err
+    assert "'walls[1].points'" in err and "reverse the order of its points" in err
 
 
 def test_resuming_a_completed_run_with_other_settings_is_refused(tmp_path, capsys):

@@ -215,3 +215,19 @@ def test_a_scene_file_saved_with_a_byte_order_mark_loads(tmp_path):
     path.write_text(LAKE_TOML.replace("GAUGE", '"G1"'), encoding="utf-8-sig")
     assert path.read_bytes().startswith(b"\xef\xbb\xbf")
     assert load_scene(path).name == "small-lake"
+
+
+@pytest.mark.parametrize("segments", [1, 2, 4, 24])
+def test_river_bend_soil_is_inside_its_banks_however_few_the_segments(segments):
+    """The banks are ``segments`` straight walls per arc, inscribed in the circles; the
+    soil block's outer edge follows those chords, so no soil is seeded outside the walls
+    (with the block on the outer arc, 4 segments put 12 particles outside, 1 put 223)."""
+    from matplotlib.path import Path
+
+    from parsph.simulation import Simulation
+
+    scene = resolve("river-bend", {"params.segments": str(segments)}).scene
+    sim = Simulation(scene)
+    banks = Path(scene.walls[0].points)
+    assert sim.soil.n > 100
+    assert banks.contains_points(sim.soil.x).all()

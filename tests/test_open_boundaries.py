@@ -1,6 +1,7 @@
 """Open boundaries (issue 4): Riemann state, MLS star fit, scene format, budget, scenes."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -558,3 +559,94 @@ def test_open_network_corner_rule():
         assert errors(turn) == (0, 0)
     assert errors(120.0)[0] > 0
     assert errors(-10.0)[1] > 0 and errors(-90.0)[1] > 0
+
+
+# ---------------------------------------------------------------------------
+# Open lines on the edge of a DEM
+# ---------------------------------------------------------------------------
+
+EDGE_SCENE = """
+[scene]
+name = "open-dem-edge"
+dim = 2
+t_end = 0.5
+[terrain]
+dem = "channel.asc"
+[water]
+spacing = 0.05
+[[water.regions]]
+kind = "all"
+level = 0.2
+velocity = [0.5, 0.0]
+[[water.regions]]
+kind = "box"
+lo = [1.05, 0.05]
+hi = [2.05, 1.05]
+level = 0.5
+velocity = [0.5, 0.0]
+[[walls]]
+points = [[3.05, 1.05], [0.05, 1.05]]
+[[walls]]
+points = [[0.05, 0.05], [3.05, 0.05]]
+[[open]]
+points = [[0.05, 1.05], [0.05, 0.05]]
+level = 0.2
+[[open]]
+points = [[3.05, 0.05], [3.05, 1.05]]
+level = 0.2
+"""
+
+
+def _edge_scene(folder):
+    """A flat 3 m x 1 m DEM channel, walls along its sides and open lines on its two
+    ends, which are the grid's own edges: water flows out at 0.5 m/s."""
+    from parsph.terrain import write_esri_ascii
+
+    write_esri_ascii(folder / "channel.asc", 0.05, 0.05, 0.1, np.zeros((11, 31)))
+    (folder / "edge.toml").write_text(EDGE_SCENE)
+    return folder / "edge.toml"
+
+
+def _final_state(out):
+    import h5py
+
+    with h5py.File(out / "snapshots" / "snap_00000.h5", "r") as f:
+        return {f"{n}/{k}": f[n][k][()] for n in f for k in f[n]}, float(f.attrs["t"])
+
+
+def test_water_leaves_through_an_open_line_on_the_edge_of_a_dem(tmp_path):
+    """The particles crossing an open line that lies on the DEM's edge are past the grid
+    in the middle of the step that removes them: they see the edge's elevation and
+    leave.  Before, the first one to cross ended the run (a particle left the terrain)."""
+    from parsph.run import run
+
+    s = run(resolve(str(_edge_scene(tmp_path))), tmp_path / "run", progress=False)
+    assert s["status"] == "completed", s["message"]
+    state, t = _final_state(tmp_path / "run")
+    assert t == 0.5 and s["particles"]["water"] == len(state["water/gid"]) < 1200
+    assert s["metrics"]["mass_rel_change"]["water"] == 0.0  # the volume that left counted
+
+
+@pytest.mark.mpi(min_size=2)
+def test_mpi_open_line_on_the_edge_of_a_dem_gives_the_serial_run(tmp_path):
+    """The same channel under ``mpiexec -n 2``: the serial end state bit for bit."""
+    from mpi4py import MPI
+
+    from parsph.cli import main
+    from parsph.parallel import SerialSeam
+    from parsph.run import run
+
+    comm = MPI.COMM_WORLD
+    root = Path(comm.bcast(str(tmp_path) if comm.rank == 0 else None))
+    if comm.rank == 0:
+        _edge_scene(root)
+    comm.Barrier()
+    assert main(["run", str(root / "edge.toml"), "--out", str(root / "mpi"), "--quiet"]) == 0
+    comm.Barrier()
+    same = None
+    if comm.rank == 0:
+        run(resolve(str(root / "edge.toml")), root / "one", seam=SerialSeam(), progress=False)
+        (a, ta), (b, tb) = _final_state(root / "mpi"), _final_state(root / "one")
+        same = ta == tb and sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in b)
+        same = same and len(b["water/gid"]) < 1200
+    assert comm.bcast(same)

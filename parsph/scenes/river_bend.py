@@ -42,6 +42,22 @@ def _arc(r: float, t0: float, t1: float, n: int) -> list[list[float]]:
     return [[r * math.cos(t), r * math.sin(t)] for t in np.linspace(t0, t1, n + 1)]
 
 
+def _on_chords(r: float, n: int, t0: float, t1: float, m: int) -> list[list[float]]:
+    """``m + 1`` points from angle ``t0`` to ``t1`` on the polygon of ``n`` equal chords
+    inscribed in the quarter circle of radius ``r`` (the outer bank's wall), with its
+    corners between them: a polyline on the wall, never outside it."""
+    step = (math.pi / 2) / n
+    ts = list(np.linspace(t0, t1, m + 1))
+    ts += [k * step for k in range(n + 1) if min(t0, t1) < k * step < max(t0, t1)]
+    ts.sort(reverse=t1 < t0)
+    out = []
+    for t in ts:
+        mid = (min(int(t / step), n - 1) + 0.5) * step  # the chord's middle angle
+        rho = r * math.cos(0.5 * step) / math.cos(t - mid)
+        out.append([rho * math.cos(t), rho * math.sin(t)])
+    return out
+
+
 class RiverBend(BuiltinScene):
     name = "river-bend"
     summary = "landslide round a 90 deg channel bend into a pool, two layers, 2D (curved strips)"
@@ -82,7 +98,9 @@ class RiverBend(BuiltinScene):
         banks = _arc(r_out, 0.0, q, n) + _arc(r_in, q, 0.0, n)
         walls = banks + [banks[0]]
         t0, t1 = 0.05 * q, 0.3 * q
-        block = _arc(r_out, t0, t1, 8) + _arc(r_in, t1, t0, 8)
+        # the block's outer edge on the outer bank's chords (the inner bank's chords lie
+        # inside its arc): no soil outside the walls, however few the segments
+        block = _on_chords(r_out, n, t0, t1, 8) + _arc(r_in, t1, t0, 8)
         bed = f"{p['drop']!r}*(1 - atan2(y, x)/{q!r})"
         mid = 0.5 * (r_in + r_out)
         return {
