@@ -117,24 +117,32 @@ class Walls:
             if dim == 1:
                 self.wall_of.append(k)
 
-    def facing_away(self, x: np.ndarray) -> list[int]:
-        """The 2D walls whose fluid side holds none of the points ``x`` (n, 2) that lie
-        beside them, while their other side holds some: reversed walls.
+    def facing_away(self, x: np.ndarray, reach: float) -> list[int]:
+        """The 2D walls with points of ``x`` (n, 2) within ``reach`` of them on their
+        right and none on their left: reversed walls.
 
-        A point is beside a segment when its foot falls on the segment.  A wall acts
-        only on its fluid side (the left of its direction), so such a wall would
-        never touch the fluid it was drawn for.  1D walls face the middle of the
-        extent and are never reversed.
+        Within reach of a segment: the point's foot falls on the segment and it is
+        closer than ``reach`` to it.  A wall acts only on its fluid side (the left of
+        its direction), so the fluid next to such a wall passes through it, and it
+        never touches the side that is dry.  A wall with no point within reach on
+        either side (water reaches it later) is not judged.  1D walls face the middle
+        of the extent and are never reversed.
         """
         if self.dim != 2 or len(x) == 0:
             return []
         x = np.asarray(x, float).reshape(-1, 2)
+        order = np.argsort(x[:, 0], kind="stable")
+        xs = x[order, 0]
         fluid = np.zeros(max(self.wall_of, default=-1) + 1, bool)
         other = np.zeros_like(fluid)
         for k, seg in zip(self.wall_of, self.segments):
-            e = x - seg.p0
+            end = seg.p0 + seg.length * seg.t
+            lo, hi = min(seg.p0[0], end[0]) - reach, max(seg.p0[0], end[0]) + reach
+            near = order[np.searchsorted(xs, lo) : np.searchsorted(xs, hi, side="right")]
+            e = x[near] - seg.p0
             s = e @ seg.t
             d = (e @ seg.n)[(s >= 0.0) & (s <= seg.length)]
+            d = d[np.abs(d) < reach]
             fluid[k] |= bool(np.any(d > 0.0))
             other[k] |= bool(np.any(d < 0.0))
         return [int(k) for k in np.flatnonzero(other & ~fluid)]

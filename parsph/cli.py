@@ -288,7 +288,7 @@ def _run(args) -> int:
                 if not folder.is_dir():
                     raise SceneError("--out", f"{folder} exists and is not a folder")
                 break
-        made = not out.exists()
+        made = [f for f in (out, *out.parents) if not f.exists()]  # deepest first
         _prepare_folder(seam, out, remove)
     except (SceneError, ValueError, CheckpointError) as err:
         return _error(seam, err)
@@ -320,8 +320,10 @@ def _run(args) -> int:
             clock=clock,
         )
     except (CheckpointError, SceneError) as err:  # SceneError: what only the seeding shows
-        if isinstance(err, SceneError) and made and seam.is_root and not any(out.iterdir()):
-            out.rmdir()  # the folder this run made, still empty: the scene never started
+        if isinstance(err, SceneError) and seam.is_root:  # the scene never started:
+            for folder in made:  # the folders this run made, if still empty
+                if folder.is_dir() and not any(folder.iterdir()):
+                    folder.rmdir()
         return _error(seam, err)
     except Exception as err:  # noqa: BLE001 -- one rank's error must end every rank
         if seam.size == 1:

@@ -432,7 +432,7 @@ def run(
     scene, b = resolved.scene, resolved.builtin
     out_dir = Path(out_dir)
     wall0 = time.perf_counter()
-    sim = Simulation(scene, seam=seam, base_dir=resolved.base_dir)
+    sim = Simulation(scene, seam=seam, base_dir=resolved.base_dir, check_walls=restart is None)
     if restart is not None:
         # every rank holds every particle (replicated seam); a domain decomposition
         # keeps its own share here

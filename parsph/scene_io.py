@@ -72,8 +72,9 @@ File layout
                             #   touch or cross the terrain extent.  1D: the fluid is
                             #   on the side of the extent's middle; 2D: on the left
                             #   of the wall's direction (counter-clockwise around the
-                            #   fluid); a wall with particles beside it on its right
-                            #   only is refused when the run starts (reversed)
+                            #   fluid); a wall with particles within a kernel
+                            #   support on its right and none on its left is
+                            #   refused when a run starts (reversed)
 
     [[open]]                # optional, repeated: open (absorbing) boundary lines
     points = [[40.0]]       # 1D: one point; 2D: polyline, >= 2 points; fluid side as walls;

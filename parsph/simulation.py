@@ -134,9 +134,19 @@ class _SoilTop:
 
 
 class Simulation:
-    """A scene made runnable.  ``seam`` is the parallel seam (serial by default)."""
+    """A scene made runnable.  ``seam`` is the parallel seam (serial by default).
 
-    def __init__(self, scene: Scene, seam: Seam | None = None, base_dir: Path | str | None = None):
+    ``check_walls`` (default True) refuses a reversed 2D wall from the seeded particles
+    (:meth:`_check_wall_sides`); a restart passes False and continues what it holds.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        seam: Seam | None = None,
+        base_dir: Path | str | None = None,
+        check_walls: bool = True,
+    ):
         self.scene = scene
         self.seam = seam or SerialSeam()
         self.dim = scene.dim
@@ -164,15 +174,8 @@ class Simulation:
                 base_dir=base_dir, walls=self.walls,
             )  # fmt: skip
             self.layers = {"water": water_layer, **self.layers}
-        reversed_ = self.walls.facing_away(np.concatenate([lay.x for lay in self.layers.values()]))
-        if reversed_:
-            k = reversed_[0]
-            raise SceneError(
-                f"walls[{k}].points",
-                "every particle beside this wall is on its right, and a 2D wall holds "
-                "the fluid on its left (its points run counter-clockwise around the "
-                "fluid): reverse the order of its points",
-            )
+        if check_walls:
+            self._check_wall_sides()
         # every rank seeded every particle (same gids everywhere); keep this rank's share
         self._distribute()
         self.water = self.layers.get("water")
@@ -208,6 +211,22 @@ class Simulation:
         self._pending = None  # first error noted on this rank, raised collectively
         self._derived = {}  # values of the current state, see _reuse
         self.operators = self._assemble()
+
+    def _check_wall_sides(self) -> None:
+        """Refuse a 2D wall with particles within a kernel support on its right and
+        none on its left (:meth:`parsph.boundaries.Walls.facing_away`): drawn the wrong
+        way round, it would let them through.  Every rank holds every seed here."""
+        spacing = max(lay.spacing for lay in (self.scene.water, self.scene.soil) if lay)
+        reach = SUPPORT * self.num.l_factor * spacing
+        x = np.concatenate([lay.x for lay in self.layers.values()])
+        reversed_ = self.walls.facing_away(x, reach)
+        if reversed_:
+            raise SceneError(
+                f"walls[{reversed_[0]}].points",
+                f"the particles within {reach:g} m of this wall are all on its right, and "
+                "a 2D wall holds the fluid on its left (its points run counter-clockwise "
+                "around the fluid): reverse the order of its points",
+            )
 
     def _distribute(self) -> None:
         """Keep this rank's share of the particles every rank holds (strips; no-op serial)."""
@@ -273,10 +292,15 @@ class Simulation:
         return self.terrain.elevation(x)
 
     def elevation_past_edge(self, x: np.ndarray) -> np.ndarray:
-        """Terrain elevation at ``x``; past the edge of a bounded terrain (a DEM), at the
-        nearest point of its grid.  An expression terrain is evaluated where asked, and
-        inside a DEM the clamp is the identity, to the bit."""
-        return self.terrain.elevation(self._clamp(x) if self.terrain.bounded else x)
+        """Terrain elevation at ``x``; past the edge of a bounded terrain (a DEM's grid,
+        which may reach beyond the scene's extent), at the nearest point of the grid.
+        An expression terrain is evaluated where asked, and on the grid the clamp is the
+        identity, to the bit."""
+        if not self.terrain.bounded:
+            return self.terrain.elevation(x)
+        lo = np.array([a for a, _ in self.terrain.extent])
+        hi = np.array([b for _, b in self.terrain.extent])
+        return self.terrain.elevation(np.clip(x, lo, hi))
 
     def elevation_clamped(self, x: np.ndarray) -> np.ndarray:
         """Terrain elevation at ``x`` moved into the terrain extent (for look-ups past an edge)."""

@@ -276,28 +276,52 @@ def test_water_running_off_a_dem_ends_the_run_as_failed(tmp_path, capsys):
     assert "Traceback" not in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("reverse", [False, True])
-def test_a_reversed_wall_is_refused_before_the_run_starts(tmp_path, capsys, reverse):
-    """A 2D wall holds the fluid on its left.  A basin's wall drawn the other way round
-    would never touch the water: the run is refused, naming the wall, and leaves no
-    folder behind.  Drawn counter-clockwise, the same basin runs."""
+def _basin(folder, reverse: bool):
+    """A 2 m x 1 m basin of still water, its wall counter-clockwise (or reversed), with
+    a baffle across it (water on both sides)."""
     pts = [[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0], [0.0, 0.0]]
-    scene = tmp_path / "basin.toml"
+    scene = folder / "basin.toml"
     scene.write_text(
         '[scene]\nname = "basin"\ndim = 2\nt_end = 0.01\n'
         '[terrain]\nextent = [[0.0, 2.0], [0.0, 1.0]]\nexpr = "0"\n'
         '[water]\nspacing = 0.1\n[[water.regions]]\nkind = "all"\ndepth = 0.1\n'
-        "[[walls]]\npoints = [[0.5, 0.0], [0.5, 1.0]]\n"  # a baffle, water on both sides
+        "[[walls]]\npoints = [[0.5, 0.0], [0.5, 1.0]]\n"
         f"[[walls]]\npoints = {pts[::-1] if reverse else pts}\n"
     )
-    out = tmp_path / "run"
+    return scene
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_a_reversed_wall_is_refused_before_the_run_starts(tmp_path, capsys, reverse):
+    """A 2D wall holds the fluid on its left.  A basin's wall drawn the other way round
+    would let the water through: the run is refused, naming the wall, and leaves none
+    of the folders it made behind.  Drawn counter-clockwise, the same basin runs."""
+    scene = _basin(tmp_path, reverse)
+    out = tmp_path / "new" / "nested" / "run"
     code = main(["run", str(scene), "--out", str(out), "--quiet"])
     if not reverse:
         assert code == 0
         return
-    assert code == 2 and not out.exists()
+    assert code == 2 and not (tmp_path / "new").exists()
     err = capsys.readouterr().err
     assert "'walls[1].points'" in err and "reverse the order of its points" in err
+
+
+def test_a_checkpoint_with_a_reversed_wall_still_restarts(tmp_path, monkeypatch):
+    """Runs written before reversed walls were refused restart: the check judges a new
+    scene's seeds, not a run in progress (a job chain can continue)."""
+    from parsph.boundaries import Walls
+
+    scene = _basin(tmp_path, reverse=True)
+    out = tmp_path / "run"
+    with monkeypatch.context() as m:  # as the code before the check wrote it
+        m.setattr(Walls, "facing_away", lambda self, x, reach: [])
+        assert main(["run", str(scene), "--out", str(out), "--quiet", "--set",
+                     "scene.t_end=0.2", "--checkpoint-every-steps", "2"]) == 0  # fmt: skip
+    assert list((out / "checkpoints").iterdir())
+    assert main(["run", str(scene), "--out", str(tmp_path / "b"), "--quiet"]) == 2
+    assert main(["restart", str(out), "--until", "0.25", "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["t_end"] == 0.25
 
 
 def test_resuming_a_completed_run_with_other_settings_is_refused(tmp_path, capsys):

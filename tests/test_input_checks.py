@@ -217,17 +217,39 @@ def test_a_scene_file_saved_with_a_byte_order_mark_loads(tmp_path):
     assert load_scene(path).name == "small-lake"
 
 
-@pytest.mark.parametrize("segments", [1, 2, 4, 24])
-def test_river_bend_soil_is_inside_its_banks_however_few_the_segments(segments):
+@pytest.mark.parametrize(
+    "sets",
+    [
+        {"params.segments": "1"},
+        {"params.segments": "2"},
+        {"params.segments": "4"},
+        {"params.segments": "24"},
+        {"params.segments": "2", "params.r_in": "2.5", "params.spacing": "0.02"},
+        {"params.segments": "3", "params.r_in": "2.8", "params.spacing": "0.02"},
+    ],
+)
+def test_river_bend_soil_is_inside_its_banks_however_few_the_segments(sets):
     """The banks are ``segments`` straight walls per arc, inscribed in the circles; the
     soil block's outer edge follows those chords, so no soil is seeded outside the walls
-    (with the block on the outer arc, 4 segments put 12 particles outside, 1 put 223)."""
+    (with the block on the outer arc, 4 segments put 12 particles outside, 1 put 223).
+    The fewest segments the radii allow are enough (below them the banks cross: the
+    next test)."""
     from matplotlib.path import Path
 
     from parsph.simulation import Simulation
 
-    scene = resolve("river-bend", {"params.segments": str(segments)}).scene
+    scene = resolve("river-bend", sets).scene
     sim = Simulation(scene)
     banks = Path(scene.walls[0].points)
     assert sim.soil.n > 100
     assert banks.contains_points(sim.soil.x).all()
+
+
+@pytest.mark.parametrize(("r_in", "segments", "fewest"), [(2.5, 1, 2), (2.8, 2, 3), (2.95, 4, 5)])
+def test_river_bend_banks_that_would_cross_are_refused(r_in, segments, fewest):
+    """With r_in close to r_out, few chords of the outer bank pass inside the inner arc
+    (r_out cos(pi / (4 segments)) <= r_in): the bank polygon crosses itself and the
+    soil lands outside it (209 of 331 particles with r_in = 2.5 m and 1 segment)."""
+    sets = {"params.r_in": str(r_in), "params.segments": str(segments)}
+    err = _field(resolve, "river-bend", sets)
+    assert err.field == "params.segments" and f"must be >= {fewest}" in str(err)

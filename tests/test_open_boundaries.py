@@ -650,3 +650,26 @@ def test_mpi_open_line_on_the_edge_of_a_dem_gives_the_serial_run(tmp_path):
         same = ta == tb and sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in b)
         same = same and len(b["water/gid"]) < 1200
     assert comm.bcast(same)
+
+
+def test_a_dem_beyond_the_scene_extent_is_looked_up_where_it_has_data(tmp_path):
+    """A DEM grid reaching past the scene's ``terrain.extent``: particles past the extent
+    but on the grid see the grid's own elevation in the step (the clamp is to the grid,
+    not to the extent; a first version clamped to the extent and the water no longer
+    accelerated down the slope there: 2.62 against 3.56 m/s)."""
+    from parsph.terrain import write_esri_ascii
+
+    x = np.arange(41) * 0.1
+    write_esri_ascii(tmp_path / "slope.asc", 0.0, 0.0, 0.1, np.tile(-0.5 * x, (21, 1)))
+    scene = scene_from_dict(
+        {
+            "scene": {"name": "sub", "dim": 2, "t_end": 0.1},
+            "terrain": {"dem": str(tmp_path / "slope.asc"), "extent": [[0.0, 2.0], [0.0, 2.0]]},
+            "water": {"spacing": 0.1, "regions": [{"kind": "all", "depth": 0.2}]},
+        }
+    )
+    sim = Simulation(scene)
+    p = np.array([[3.0, 1.0], [3.95, 0.5], [1.0, 1.0]])
+    assert np.array_equal(sim.elevation_past_edge(p), sim.elevation(p))
+    assert np.allclose(sim.elevation(p), -0.5 * p[:, 0])
+    assert sim.elevation_past_edge(np.array([[4.5, 1.0]]))[0] == sim.elevation([[4.0, 1.0]])[0]

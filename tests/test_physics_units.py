@@ -266,3 +266,19 @@ def test_water_relax_inside_deflates_a_wide_column_inside_but_not_at_an_edge():
     assert dlnh(1.0, inside, 2.0, False) == dlnh(0.0, inside, 2.0, False)  # off: the gate
     assert dlnh(1.0, shore, 2.0) == dlnh(0.0, shore, 2.0)  # an edge: the gate
     assert dlnh(1.0, inside, 0.5) == dlnh(0.0, inside, 0.5)  # never inflates
+
+
+def test_a_wall_is_judged_reversed_only_by_the_fluid_next_to_it():
+    """``Walls.facing_away``: particles within ``reach`` on a wall's right and none on its
+    left.  Two channels, the south one dry (fed later by an inflow), the north one wet
+    1 m away: every wall is accepted.  Water right against the south channel's north
+    wall, on its right, is not held by it: that wall is reported."""
+    south = [Wall(points=((0.0, 0.0), (4.0, 0.0))), Wall(points=((4.0, 1.0), (0.0, 1.0)))]
+    north = [Wall(points=((0.0, 2.0), (4.0, 2.0))), Wall(points=((4.0, 3.0), (0.0, 3.0)))]
+    walls = Walls(south + north, 2, ((0.0, 4.0), (0.0, 3.0)))
+    g = np.arange(0.05, 4.0, 0.1)
+    wet_north = np.array([[x, y] for x in g for y in np.arange(2.05, 3.0, 0.1)])
+    assert walls.facing_away(wet_north, reach=0.26) == []
+    against = np.array([[x, 1.05] for x in g])
+    assert walls.facing_away(np.concatenate([wet_north, against]), reach=0.26) == [1]
+    assert walls.facing_away(against, reach=0.01) == []  # none within reach: not judged

@@ -74,7 +74,12 @@ class RiverBend(BuiltinScene):
     }
 
     def _check(self, p: dict[str, Any]) -> None:
-        r_in = p["r_in"]
+        r_in, r_out = p["r_in"], p["r_out"]
+        # each bank is `segments` chords of its arc: the inner bank must lie inside the
+        # outer one's, r_in < r_out cos(pi / (4 segments))
+        fewest = (
+            math.floor((math.pi / 4) / math.acos(r_in / r_out)) + 1 if 0.0 < r_in < r_out else 1
+        )
         check_ranges(
             p,
             {
@@ -86,7 +91,11 @@ class RiverBend(BuiltinScene):
                 "soil_depth": ("> 0 m", positive),
                 "delta": ("in [0, 90) degrees", lambda v: 0 <= v < 90),
                 "t_end": ("> 0 s", positive),
-                "segments": (">= 1 (straight segments of each bank)", lambda v: v >= 1),
+                "segments": (
+                    f">= {fewest} (straight segments of each bank; with fewer the inner "
+                    f"bank, r_in = {r_in:g} m, crosses the outer one's chords)",
+                    lambda v: v >= fewest,
+                ),
             },
         )
 
