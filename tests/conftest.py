@@ -12,6 +12,23 @@ from parsph.run import resolve
 from parsph.simulation import Simulation
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--run-studies",
+        action="store_true",
+        help="also run the resolution studies of known gaps (marker 'study'; minutes each)",
+    )
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--run-studies") or os.environ.get("PARSPH_RUN_STUDIES") == "1":
+        return
+    skip = pytest.mark.skip(reason="a resolution study of a known gap: --run-studies runs it")
+    for item in items:
+        if "study" in item.keywords:
+            item.add_marker(skip)
+
+
 def pytest_configure(config):
     # under pytest-xdist each worker process takes a core: one Numba thread each, so
     # that two workers on two cores do not run four threads (tests that compare

@@ -326,6 +326,7 @@ def test_bouchut_lake_table_1():
 
 
 @pytest.mark.slow
+@pytest.mark.study  # 127-154 s on the CI machine: outside the default run's 15 min
 @pytest.mark.xfail(
     strict=True,
     reason="measured 0.4293 m (-2.2 %; the leading crest near x = 9 m); the crest near "
