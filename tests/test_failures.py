@@ -66,9 +66,10 @@ def _snapshot(path):
 @pytest.mark.mpi(min_size=2)
 def test_mpi_water_off_a_dem_fails_on_every_rank_as_serially(tmp_path):
     """``mpiexec -n 2`` on a DEM the water runs off: every rank ends the run ``failed``
-    at the same step (the position check is collective, before the grid is looked up
-    off its edge), and failure.h5 holds the serial run's state bit for bit.  Before,
-    the one rank holding the particle raised inside a collective and the job aborted."""
+    at the same step (the end-of-step position check is collective; inside the step the
+    grid is looked up at its nearest point), and failure.h5 holds the serial run's state
+    bit for bit.  Before, the one rank holding the particle raised inside a collective
+    and the job aborted."""
     from mpi4py import MPI
 
     from parsph.parallel import SerialSeam
@@ -101,7 +102,8 @@ def test_mpi_water_off_a_dem_fails_on_every_rank_as_serially(tmp_path):
 def test_mpi_a_nan_on_one_rank_fails_every_rank_with_a_snapshot(tmp_path, monkeypatch):
     """A NaN in one rank's water momentum: every rank ends ``failed`` with its message and
     rank 0 writes failure.h5 of all ranks' particles (the gather is collective; before,
-    rank 0 gathered alone and the job hung)."""
+    rank 0 gathered alone, the other rank entered another collective and the job
+    aborted: "array is too big")."""
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
