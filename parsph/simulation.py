@@ -298,9 +298,7 @@ class Simulation:
         identity, to the bit."""
         if not self.terrain.bounded:
             return self.terrain.elevation(x)
-        lo = np.array([a for a, _ in self.terrain.extent])
-        hi = np.array([b for _, b in self.terrain.extent])
-        return self.terrain.elevation(np.clip(x, lo, hi))
+        return self.terrain.elevation(self._clamp(x, self.terrain.extent))
 
     def elevation_clamped(self, x: np.ndarray) -> np.ndarray:
         """Terrain elevation at ``x`` moved into the terrain extent (for look-ups past an edge)."""
@@ -342,9 +340,11 @@ class Simulation:
         grad = np.asarray(self.terrain.gradient(pts)).reshape(len(pts), self.dim)
         return bool(np.all(grad == grad[0]))
 
-    def _clamp(self, x: np.ndarray) -> np.ndarray:
-        lo = np.array([a for a, _ in self.extent])
-        hi = np.array([b for _, b in self.extent])
+    def _clamp(self, x: np.ndarray, extent=None) -> np.ndarray:
+        """``x`` moved into ``extent`` (default: the scene's terrain extent)."""
+        extent = self.extent if extent is None else extent
+        lo = np.array([a for a, _ in extent])
+        hi = np.array([b for _, b in extent])
         return np.clip(x, lo, hi)
 
     def bed_gradient(self, x: np.ndarray) -> np.ndarray:
