@@ -55,13 +55,18 @@ point: :math:`\\int_{miss} (f_b - f_i)\\nabla W = -(f_b - f_i) D_i`, which adds
     a_i \\mathrel{-}= g\\,(\\eta_i - \\eta_{b,i})\\,D_i, \\qquad
     \\frac{d\\ln h_i}{dt} \\mathrel{+}= (v_{b,i} - v_i)\\cdot D_i
 
-for every particle within one reach of the network (:attr:`OpenBoundaries.active`,
-:attr:`OpenBoundaries.eta_b`, :attr:`OpenBoundaries.v_b`), the open-line
+for every particle whose kernel reaches the network, within
+:math:`2\\,(l_i + l_b)/2` of it with :math:`l_b` the buffer's smoothing length
+(:attr:`OpenBoundaries.active`, :attr:`OpenBoundaries.eta_b`,
+:attr:`OpenBoundaries.v_b`; the missing part of a kernel that does not reach
+the line is dry ground inside the domain, and takes the free-edge term), the open-line
 counterpart of the free-edge term (:func:`parsph.physics.water.edge_drop`,
 which drops the surface to the bed instead).  Without it the two self terms
 :math:`g\\,\\delta\\eta_i D_i` and :math:`h_i\\,\\delta v_i\\cdot D_i` of the
 difference forms feed each other (growth rate :math:`\\sim c|D_i|`): a 2D
-open line went unstable within 3 s at dx = 0.1-0.15 m.  The ``outflow``
+open line went unstable within 3 s at dx = 0.1-0.15 m.  An absorbing line creates
+no particles: water running away from it (an inflow through it) leaves it
+behind as a free edge; a prescribed inflow is an ``[[inflow]]`` line.  The ``outflow``
 treatment (for a layer without a still-water state, e.g. soil) always keeps
 the star state.
 
@@ -757,7 +762,11 @@ class OpenBoundaries:
         if len(near) == 0:
             return None  # no star state to fit, no particle that sees a buffer
         src = {key: own[key][near] for key in ("x", "gid", "l", "eta", "v", "V", "h")}
-        act = np.nonzero(~out & (dist < reach))[0]
+        # the missing part of a particle's kernel lies beyond a line only if the kernel
+        # reaches it: its pair reach with a buffer particle, not the layer's (one
+        # stretched particle made every particle within its reach of a line active)
+        l_buf = self.l_factor * net.dx
+        act = np.nonzero(~out & (dist < SUPPORT * pair_length(own["l"], l_buf)))[0]
         b = net.buffer(reach)
         na = len(act)
         if na + len(b["x"]) == 0:

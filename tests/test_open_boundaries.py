@@ -104,6 +104,64 @@ def test_still_water_ghosts_at_level_and_ids_unique():
     assert ob.active.sum() == 2 * 3 * 20  # three particle columns within reach per line
 
 
+def test_only_particles_whose_kernel_reaches_a_line_carry_its_state():
+    """The missing part of a kernel lies beyond a line only if the kernel reaches it: a
+    particle is active within its own pair reach with a buffer particle, not within the
+    layer's reach.  One stretched particle (l = 1 m, reach 2 m) made every particle
+    within 2 m of a line active, and their free edges inside the domain took the line's
+    boundary state (test_water_retreating_from_an_open_line_is_no_worse_than_at_a_wall)."""
+    line = OpenLine(points=((0.0, 2.0), (0.0, 0.0)), level=0.5)  # fluid on the left: x > 0
+    ob = OpenBoundaries(
+        [line], [], 2, ((0.0, 2.0), (0.0, 2.0)), lambda p: 0.0 * p[:, 0], G, 0.1, 1.3
+    )
+    g1 = np.arange(0.05, 2.0, 0.1)
+    x = np.stack(np.meshgrid(g1, g1, indexing="ij"), -1).reshape(-1, 2)
+    l = np.full(len(x), 0.13)
+    far = np.argmin(np.hypot(x[:, 0] - 1.05, x[:, 1] - 1.05))
+    l[far] = 1.0  # reaches the line (1.05 < 2 (1.0 + 0.13) / 2); its reach is the layer's
+    own = {
+        "gid": np.arange(len(x), dtype=np.int64),
+        "x": x,
+        "v": np.zeros_like(x),
+        "h": np.full(len(x), 0.5),
+        "V": np.full(len(x), 0.005),
+        "l": l,
+        "eta": np.full(len(x), 0.5),
+    }
+    ob.with_ghosts(own, 2.0, 0.0)
+    near = x[:, 0] < 0.26  # three columns, as with a reach of 0.26
+    near[far] = True
+    assert np.array_equal(ob.active, near)
+
+
+def test_water_retreating_from_an_open_line_is_no_worse_than_at_a_wall(tmp_path):
+    """Water running away from an open line at 2 m/s and into a side wall at 2 m/s
+    (Froude 1.4): its edge leaves the line behind, and the top row piles up against the
+    wall.  The same run with a wall in place of the line is the reference.  Before, the
+    free edge next to the wall took the line's boundary state (it was within the
+    layer's reach of the line, set by a stretched edge particle) and the corner
+    collapsed: depth 6.4 m against 1.0 m, smallest step 0.12 of the wall run's."""
+    from parsph.run import run
+
+    body = (
+        '[scene]\nname = "retreat"\ndim = 2\nt_end = 0.1\n'
+        '[terrain]\nextent = [[0.0, 2.0], [0.0, 1.0]]\nexpr = "0"\n'
+        "[water]\nspacing = 0.05\n"
+        '[[water.regions]]\nkind = "all"\nlevel = 0.2\nvelocity = [2.0, 2.0]\n'
+        "[[walls]]\npoints = [[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]\n"
+    )
+    left = {"open": "[[open]]\npoints = [[0.0, 1.0], [0.0, 0.0]]\nlevel = 0.2\n"}
+    left["wall"] = "[[walls]]\npoints = [[0.0, 1.0], [0.0, 0.0]]\n"
+    s, deepest = {}, {}
+    for end, text in left.items():
+        (tmp_path / f"{end}.toml").write_text(body + text)
+        s[end] = run(resolve(str(tmp_path / f"{end}.toml")), tmp_path / end, progress=False)
+        assert s[end]["status"] == "completed", s[end]["message"]
+        deepest[end] = _final_state(tmp_path / end)[0]["water/h"].max()
+    assert s["open"]["dt_min"] >= 0.5 * s["wall"]["dt_min"]
+    assert deepest["open"] <= 2.0 * deepest["wall"]
+
+
 # ---------------------------------------------------------------------------
 # Scene format
 # ---------------------------------------------------------------------------
