@@ -799,7 +799,7 @@ class OpenBoundaries:
         g["v"] = v_b
         g["h"] = np.maximum(eta_b - self.elevation(b["x"]), self.depth_floor)
         g["V"] = g["h"] * net.dx**self.dim
-        g["l"] = np.full(m, self.l_factor * net.dx)
+        g["l"] = np.full(m, l_buf)
         return g
 
     def _inflow_state(
