@@ -184,6 +184,7 @@ class Numerics:
     alpha: float = 1.0
     beta: float = 0.0
     bulk: bool = True
+    bulk_depth: bool = True  # without the bulk, its depth relaxation still acts (flat beds)
     soil_relax: float = 0.0
     water_relax: float = 0.0
     water_relax_width: float = 0.25  # water_relax acts where V/h < this many seeding spacings

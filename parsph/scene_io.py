@@ -96,10 +96,10 @@ File layout
     position = [12.0]       # dim numbers, inside the extent
 
     [numerics]              # optional: cfl (0 < cfl <= 1), l_factor, alpha, beta,
-    cfl = 0.25              #   depth_floor, dt_max, bulk, soil_relax, water_relax,
-                            #   water_relax_width (> 0), stretch_cap, edge_noise,
-                            #   sparse_fill, water_fill_holes, water_relax_inside
-                            #   (booleans)
+    cfl = 0.25              #   depth_floor, dt_max, bulk, bulk_depth, soil_relax,
+                            #   water_relax, water_relax_width (> 0), stretch_cap,
+                            #   edge_noise, sparse_fill, water_fill_holes,
+                            #   water_relax_inside (booleans)
                             #   (parsph.scene.Numerics)
 
     [output]                # optional: every (>= 0 simulated seconds, at most
@@ -112,7 +112,8 @@ File layout
     [params]                # optional free-form parameters: numbers, strings,
     emerged = false         #   booleans or flat arrays of them; centre_line (2D:
                             #   the polyline the MPI strips follow, a flat array
-                            #   x0, y0, x1, y1, ... of >= 2 points) is checked
+                            #   x0, y0, x1, y1, ... of >= 2 points) is checked,
+                            #   and a near miss of it (center_line, ...) refused
 
 Numbers: integers are accepted where floats are expected, booleans are not.
 Expressions are strings in the safe language of :mod:`parsph.expr`, in ``x``
@@ -1309,6 +1310,19 @@ def _parse_params(d: Mapping, dim: int) -> dict[str, Any]:
     params = {str(k): _param_value(v, f"params.{k}") for k, v in table.items()}
     if "centre_line" in params:
         _check_centre_line(params["centre_line"], dim)
+    for key in params:
+        # a misspelt centre line would be kept as a free-form note, and the strips
+        # would silently run straight
+        if key != "centre_line" and (
+            key.lower().replace("-", "_")
+            in ("centre_line", "center_line", "centreline", "centerline")
+            or difflib.get_close_matches(key, ["centre_line"], n=1, cutoff=0.8)
+        ):
+            raise SceneError(
+                f"params.{key}",
+                "not a parameter parsph reads; did you mean 'centre_line' (the polyline "
+                "the MPI strips follow)?",
+            )
     return params
 
 

@@ -199,6 +199,8 @@ class Simulation:
         # with open lines the water uses the corrected forms everywhere; numerics.bulk =
         # false asks for them in a closed scene too (a reference run for an open one)
         self.bulk = "water" not in self.open and self.num.bulk
+        # without it the bulk's depth relaxation still acts on flat beds (_relax_flat)
+        self._flat_relax = not self.bulk and self.num.bulk_depth
         self.t = 0.0
         self.steps = 0
         self.dt = 0.0
@@ -656,6 +658,9 @@ class Simulation:
             # the basin would enter every neighbourhood with the weight V/h of a full one
             cap = SPREAD_CAP * self.num.l_factor * getattr(self.scene, name).spacing
             dlnh[alone] = np.where(wk.l[alone] >= cap, np.maximum(dlnh[alone], 0.0), dlnh[alone])
+        # the continuity rate, before any safeguard: the depth relaxation of a flat full
+        # kernel without the bulk replaces them there, as the bulk's does (_relax_flat)
+        continuity = dlnh.copy() if name == "water" and self._flat_relax else None
         relax = self.num.soil_relax if name == "soil" else self.num.water_relax
         if relax > 0.0:
             # a soil depth above its summation depth relaxes to it within a local CFL
@@ -742,6 +747,8 @@ class Simulation:
                 accel -= self.g * (k2 * wk.h[:n, None]) * _cos2_gradient(gz, hess)
         elif not self.bulk:
             accel -= self.g * drop[:, None] * deficit
+            if self._flat_relax:
+                dlnh = self._relax_flat(wk, moments, deficit, continuity, dlnh)
         else:
             # conservative bulk (wet, flat bed, full kernel): summation depth, pair pressure
             water.full_kernel(wk.x, wk.l, deficit, moments, wk.start, wk.nbr, n, self.num.l_factor)
@@ -760,6 +767,36 @@ class Simulation:
             dlnh = np.where(wk.l[:n] >= cap, np.maximum(dlnh, 0.0), dlnh)
         self._check_term(name, x, accel, f"{name} edge term (surface drop at a front)")
         return accel, dlnh
+
+    def _relax_flat(self, wk: Work, moments, deficit, continuity, dlnh) -> np.ndarray:
+        """The bulk's depth relaxation where the water runs without the bulk.
+
+        Where the bed is flat over a full kernel (the test of the conservative bulk,
+        :func:`parsph.physics.water.full_kernel`) the stored depth relaxes to the
+        summation depth, :math:`d\\ln h_i/dt = -\\nabla\\cdot v_i + \\ln(c S_i / h_i)/\\tau_i`
+        with :math:`\\tau_i = l_i / (c_i + |v_i|)`, as in
+        :func:`parsph.physics.water.bulk_rates`, and in place of the ``water_relax``
+        safeguards there.  The pressure keeps its corrected form.  Without it the
+        continuity depth of a 2D flow runs away from the particles' spacing: a bore
+        crossing a thin draining flow squeezed particles from 0.2-0.5 m to 31 m deep
+        (README "Numerical method").  Not where a kernel holds an open line's or an
+        inflow's buffer particles, which are fixed on their lattice: the summation
+        depth of a particle running onto them rises, and the line reflects like a wall
+        (the 1D pulse 0.92 instead of 0.003).
+        """
+        n = wk.n_owned
+        water.full_kernel(wk.x, wk.l, deficit, moments, wk.start, wk.nbr, n, self.num.l_factor)
+        flat = moments[:, 2] == 1.0
+        if wk.fixed is not None:
+            owner = np.repeat(np.arange(n), np.diff(wk.start[: n + 1]))
+            flat[owner[wk.fixed[wk.nbr]]] = False
+            flat &= ~self.open["water"].active[:n]
+        idx = np.flatnonzero(flat)
+        hi = np.maximum(wk.h[idx], self.num.depth_floor)
+        tau = wk.l[idx] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[idx], axis=1))
+        out = dlnh.copy()
+        out[idx] = continuity[idx] + np.log(self.c_lattice * moments[idx, 0] / hi) / tau
+        return out
 
     def _gradient(self, f, p: np.ndarray, delta: float) -> np.ndarray:
         """Central difference :math:`(f(p + \\delta e_a) - f(p - \\delta e_a)) / 2\\delta` of a

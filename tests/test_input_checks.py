@@ -83,6 +83,15 @@ def test_centre_line_must_be_a_flat_array_of_points(value, match):
     assert err.field.startswith("params.centre_line") and match in err.problem, err
 
 
+@pytest.mark.parametrize("key", ["center_line", "centreline", "centre_lines", "Centre-Line"])
+def test_a_misspelt_centre_line_is_refused_not_kept_as_a_note(key):
+    line = [0.0, 0.0, 10.0, 0.0]
+    err = _field(scene_from_dict, {**BASIN_2D, "params": {key: line}})
+    assert err.field == f"params.{key}" and "centre_line" in err.problem, err
+    s = scene_from_dict({**BASIN_2D, "params": {"centre": 1.0, "line_width": 2.0}})
+    assert s.params == {"centre": 1.0, "line_width": 2.0}  # other free-form notes stay
+
+
 def test_centre_line_is_accepted_in_2d_only():
     line = [0.0, 2.0, 10.0, 2.0]
     s = scene_from_dict({**BASIN_2D, "params": {"centre_line": line}})

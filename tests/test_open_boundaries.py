@@ -162,6 +162,44 @@ def test_water_retreating_from_an_open_line_is_no_worse_than_at_a_wall(tmp_path)
     assert deepest["open"] <= 2.0 * deepest["wall"]
 
 
+def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_path):
+    """A 0.5 m deep block in 0.2 m of water, all running at 2 m/s away from a wall and
+    at 2 m/s into a side wall (Froude 1.4): the bore reflected off the side wall runs
+    through the thin flow draining from the back wall.  The reference is the closed
+    channel with the conservative bulk.  Without the bulk (an open right end, or
+    ``numerics.bulk = false``) the continuity depths ran away from the particles'
+    spacing before ``numerics.bulk_depth``: 31 m deep and the step 0.024 of the
+    reference's with the open end; 134 m deep, the step 0.006 of it and 2000 steps
+    to 0.34 s with the wall."""
+    body = (
+        '[scene]\nname = "drain"\ndim = 2\nt_end = 0.8\n'
+        '[terrain]\nextent = [[0.0, 3.0], [0.0, 1.0]]\nexpr = "0"\n'
+        "[water]\nspacing = 0.05\n"
+        '[[water.regions]]\nkind = "all"\nlevel = 0.2\nvelocity = [2.0, 2.0]\n'
+        '[[water.regions]]\nkind = "box"\nlo = [1.0, 0.0]\nhi = [2.0, 1.0]\n'
+        "level = 0.5\nvelocity = [2.0, 2.0]\n"
+        "[[walls]]\npoints = [[3.0, 1.0], [0.0, 1.0], [0.0, 0.0], [3.0, 0.0]]\n"
+    )
+    right_wall = "[[walls]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\n"
+    ends = {
+        "closed": right_wall,
+        "open": "[[open]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\nlevel = 0.2\n",
+        "no-bulk": right_wall + "[numerics]\nbulk = false\n",
+    }
+    dt_min, deepest = {}, {}
+    for end, text in ends.items():
+        (tmp_path / f"{end}.toml").write_text(body + text)
+        sim = Simulation(resolve(str(tmp_path / f"{end}.toml")).scene)
+        deepest[end] = 0.0
+        while sim.t < 0.8 and sim.steps < 2000:  # a collapsed run stops here
+            sim.step(0.8)
+            deepest[end] = max(deepest[end], float(sim.layers["water"].h.max()))
+        dt_min[end] = sim.dt_min  # the last step, cut short to end at 0.8 s, left out
+    for end in ("open", "no-bulk"):
+        assert dt_min[end] >= 0.5 * dt_min["closed"], (end, dt_min)
+        assert deepest[end] <= 2.0 * deepest["closed"], (end, deepest)
+
+
 # ---------------------------------------------------------------------------
 # Scene format
 # ---------------------------------------------------------------------------
