@@ -651,8 +651,7 @@ class Simulation:
             # an isolated particle sees no divergence: its stored depth relaxes to its own
             # summation depth c V W(0, l) within a local CFL time, so it spreads (its l
             # grows) until it meets neighbours again instead of drifting on, blind
-            hi = np.maximum(wk.h[alone], self.num.depth_floor)
-            tau = wk.l[alone] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[alone], axis=1))
+            hi, tau = self._relax_time(wk, alone)
             dlnh[alone] = np.log(self.c_lattice * moments[alone, 0] / hi) / tau
             # but not beyond SPREAD_CAP seeding smoothing lengths: a particle spread over
             # the basin would enter every neighbourhood with the weight V/h of a full one
@@ -670,7 +669,7 @@ class Simulation:
             # only where a particle is squeezed below water_relax_width (default a
             # quarter) of its layer's seeding spacing (relaxing everywhere thinned a
             # run-up tongue: lituya 455 m -> 250 m, before the soil's buoyancy fix)
-            hi = np.maximum(wk.h[:n], self.num.depth_floor)
+            hi, tau = self._relax_time(wk, slice(0, n))
             ratio = self.c_lattice * moments[:, 0] / hi
             if name == "water":
                 raw = ratio
@@ -704,7 +703,6 @@ class Simulation:
                 ratio = np.where(follow, raw, 1.0)
             else:
                 ratio = np.minimum(ratio, 1.0)
-            tau = wk.l[:n] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[:n], axis=1))
             dlnh = dlnh + relax * np.log(ratio) / tau
         self._check_term(name, x, accel, f"{name} momentum (surface gradient, viscosity)")
         self._check_term(name, x, dlnh, f"{name} continuity (d ln h/dt)")
@@ -768,6 +766,12 @@ class Simulation:
         self._check_term(name, x, accel, f"{name} edge term (surface drop at a front)")
         return accel, dlnh
 
+    def _relax_time(self, wk: Work, idx) -> tuple[np.ndarray, np.ndarray]:
+        """Depths (floored) of ``wk``'s particles ``idx`` and their local CFL times
+        :math:`\\tau_i = l_i / (\\sqrt{g h_i} + |v_i|)`, over which a depth relaxes."""
+        hi = np.maximum(wk.h[idx], self.num.depth_floor)
+        return hi, wk.l[idx] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[idx], axis=1))
+
     def _relax_flat(self, wk: Work, moments, deficit, continuity, dlnh) -> np.ndarray:
         """The bulk's depth relaxation where the water runs without the bulk.
 
@@ -792,8 +796,7 @@ class Simulation:
             flat[owner[wk.fixed[wk.nbr]]] = False
             flat &= ~self.open["water"].active[:n]
         idx = np.flatnonzero(flat)
-        hi = np.maximum(wk.h[idx], self.num.depth_floor)
-        tau = wk.l[idx] / (water.wave_speed(hi, self.g) + np.linalg.norm(wk.v[idx], axis=1))
+        hi, tau = self._relax_time(wk, idx)
         out = dlnh.copy()
         out[idx] = continuity[idx] + np.log(self.c_lattice * moments[idx, 0] / hi) / tau
         return out
