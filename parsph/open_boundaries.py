@@ -336,6 +336,40 @@ def nearest_point(
     return k_out, s_out, d_out, dist_out
 
 
+@nb.njit(cache=True)
+def crossed_out(
+    x_old: np.ndarray,
+    x: np.ndarray,
+    p0: np.ndarray,
+    t: np.ndarray,
+    n: np.ndarray,
+    length: np.ndarray,
+) -> np.ndarray:
+    """Which moves ``x_old -> x`` (2D) cross one of the segments outwards: from its fluid
+    side (d >= 0) to beyond it (d < 0), through a point on the segment.
+
+    A particle can end a step just past the end of an open line that meets a wall,
+    beyond both: it crossed the line on the line, and the wall's line beyond the wall's
+    end, so neither the line's nearest-point test nor the wall's reflection sees it.
+    """
+    m = x.shape[0]
+    out = np.zeros(m, np.bool_)
+    for i in range(m):
+        for k in range(p0.shape[0]):
+            d0 = (x_old[i, 0] - p0[k, 0]) * n[k, 0] + (x_old[i, 1] - p0[k, 1]) * n[k, 1]
+            d1 = (x[i, 0] - p0[k, 0]) * n[k, 0] + (x[i, 1] - p0[k, 1]) * n[k, 1]
+            if not (d0 >= 0.0 and d1 < 0.0):
+                continue
+            f = d0 / (d0 - d1)
+            s = (x_old[i, 0] + f * (x[i, 0] - x_old[i, 0]) - p0[k, 0]) * t[k, 0] + (
+                x_old[i, 1] + f * (x[i, 1] - x_old[i, 1]) - p0[k, 1]
+            ) * t[k, 1]
+            if 0.0 <= s <= length[k]:
+                out[i] = True
+                break
+    return out
+
+
 # ---------------------------------------------------------------------------
 # Lines
 # ---------------------------------------------------------------------------
@@ -888,17 +922,32 @@ class OpenBoundaries:
                 ts = min(ts, inf.l_factor * inf.dx / (c + inf.u_in))
         return ts
 
-    def leaving(self, x: np.ndarray) -> np.ndarray:
+    def leaving(self, x: np.ndarray, x_old: np.ndarray | None = None) -> np.ndarray:
         """Which positions ``x`` (n, dim) are outside an open line or behind an inflow
-        line: the particles :meth:`after_step` removes there."""
+        line: the particles :meth:`after_step` removes there.
+
+        ``x_old``: the positions at the start of the step.  In 2D a move that crossed
+        a line outwards leaves too, wherever it ends: past the end of a line that
+        meets a wall it would otherwise be beyond both (:func:`crossed_out`).
+        """
         gone = np.zeros(len(x), bool)
         if len(x) == 0:
             return gone
+        path = x_old is not None and self.dim == 2
+        if path:
+            x = np.ascontiguousarray(x, dtype=np.float64)
+            x_old = np.ascontiguousarray(x_old, dtype=np.float64)
         if self.net is not None:
             gone |= self.net.locate(x)[5]  # a particle leaves once its centre is outside
+            if path:
+                net = self.net
+                gone |= crossed_out(x_old, x, net.p0, net.t, net.n, net.length)
         for inf in self.inflows:
             _, d, along = inf.geom.nearest(x, 0.0)
             gone |= (d < 0.0) & along
+            if path:
+                geom = inf.geom
+                gone |= crossed_out(x_old, x, geom.p0, geom.t, geom.n, geom.length)
         return gone
 
     def after_step(
@@ -907,13 +956,15 @@ class OpenBoundaries:
         t: float,
         dt: float,
         owns: Callable[[np.ndarray], np.ndarray] | None = None,
+        x_old: np.ndarray | None = None,
     ) -> None:
         """Remove particles that left through an open (or behind an inflow) line and
         create the inflow rows that crossed their line during the step ``[t, t + dt]``.
 
-        ``owns(x)`` says which new positions this rank owns (default: all).
+        ``owns(x)`` says which new positions this rank owns (default: all); ``x_old``:
+        the layer's positions at ``t`` (:meth:`leaving`).
         """
-        gone = self.leaving(layer.x)
+        gone = self.leaving(layer.x, x_old)
         if gone.any():
             self._out_parts.append(layer.V[gone].copy())
             layer.take(np.nonzero(~gone)[0])

@@ -786,7 +786,11 @@ class Simulation:
         (README "Numerical method").  Not where a kernel holds an open line's or an
         inflow's buffer particles, which are fixed on their lattice: the summation
         depth of a particle running onto them rises, and the line reflects like a wall
-        (the 1D pulse 0.92 instead of 0.003).
+        (the 1D pulse 0.92 instead of 0.003).  A full kernel in a line's active zone
+        (within reach of the buffer's band, none of its particles inside) relaxes: left
+        out, a bore particle there ran onto the thin outflow ahead of it and was
+        squeezed to 43 m (test
+        ``test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound``).
         """
         n = wk.n_owned
         water.full_kernel(wk.x, wk.l, deficit, moments, wk.start, wk.nbr, n, self.num.l_factor)
@@ -794,7 +798,6 @@ class Simulation:
         if wk.fixed is not None:
             owner = np.repeat(np.arange(n), np.diff(wk.start[: n + 1]))
             flat[owner[wk.fixed[wk.nbr]]] = False
-            flat &= ~self.open["water"].active[:n]
         idx = np.flatnonzero(flat)
         hi, tau = self._relax_time(wk, idx)
         out = dlnh.copy()
@@ -916,7 +919,7 @@ class Simulation:
             water.manning_implicit(v1, h1, self.manning, dt, self.g, self.num.depth_floor)
 
         for name, (x1, v1, h1) in s1.items():
-            self._check(name, x1, v1, h1)
+            self._check(name, x1, v1, h1, s0[name][0])
         self._raise_pending()
         if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
             raise SimulationError(
@@ -928,7 +931,7 @@ class Simulation:
             lay = self.layers[name]
             lay.x, lay.v, lay.h = x1, v1, h1
         for name, open_ in self.open.items():  # removal through open lines, inflow rows
-            open_.after_step(self.layers[name], self.t, dt, self.seam.owns)
+            open_.after_step(self.layers[name], self.t, dt, self.seam.owns, s0[name][0])
         self.seam.migrate(self.layers)  # particles that crossed a cut change owner
         self.t += dt
         self.steps += 1
@@ -937,9 +940,10 @@ class Simulation:
             self.dt_min = min(self.dt_min, dt)
         return dt
 
-    def _check_on_terrain(self, name: str, x) -> None:
+    def _check_on_terrain(self, name: str, x, x_old=None) -> None:
         """Note a particle past the edge of a bounded terrain (a DEM with no wall there)
-        at the end of a step, unless an open line of its layer removes it.
+        at the end of a step, unless an open line of its layer removes it (``x_old``:
+        the positions at the start of the step, :meth:`OpenBoundaries.leaving`).
 
         Noted, not raised: :meth:`_raise_pending` stops every rank together, where a
         look-up off the grid would raise on the one rank that holds the particle, in
@@ -950,7 +954,7 @@ class Simulation:
         inside = self.terrain.contains(x)
         open_ = self.open.get(name)
         if open_ is not None and not inside.all():
-            inside |= open_.leaving(x)
+            inside |= open_.leaving(x, x_old)
         if not inside.all():
             i = int(np.argmin(inside))
             gid = int(self.layers[name].gid[i])
@@ -962,9 +966,9 @@ class Simulation:
                 {"gid": gid, "term": "terrain", "layer": name},
             )
 
-    def _check(self, name: str, x, v, h) -> None:
+    def _check(self, name: str, x, v, h, x_old=None) -> None:
         """Note a non-finite state, a non-positive depth or a position off a bounded
-        terrain (raised by :meth:`step`)."""
+        terrain (raised by :meth:`step`; ``x_old``: the positions at the step's start)."""
         self._check_term(name, x, x, f"{name} position update")
         self._check_term(name, x, v, f"{name} velocity update")
         self._check_term(name, x, h, f"{name} depth update")
@@ -975,7 +979,7 @@ class Simulation:
                 f"non-positive depth at t={self.t:.6g} s for {name} particle gid={gid}",
                 {"gid": gid, "term": "depth", "layer": name},
             )
-        self._check_on_terrain(name, x)
+        self._check_on_terrain(name, x, x_old)
 
     # ------------------------------------------------------------------ diagnostics
     def volume(self, name: str = "water") -> float:

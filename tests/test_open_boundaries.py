@@ -170,7 +170,12 @@ def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_pat
     ``numerics.bulk = false``) the continuity depths ran away from the particles'
     spacing before ``numerics.bulk_depth``: 31 m deep and the step 0.024 of the
     reference's with the open end; 134 m deep, the step 0.006 of it and 2000 steps
-    to 0.34 s with the wall."""
+    to 0.34 s with the wall.  With both ends open, where the bore meets the right
+    line the water next to it is in the lines' active zone (its kernel reaches the
+    buffer) but its kernel is full and holds no buffer particle: the relaxation left
+    it out until 2026-12-24, and a particle there ran onto the thin outflow ahead
+    of it (h 0.13-0.17 m, kernels five times wider): depths to 43 m, the step
+    2.8e-5 s (0.021 of the reference's); now, over 1 s, 0.86 m and 0.90 of it."""
     body = (
         '[scene]\nname = "drain"\ndim = 2\nt_end = 0.8\n'
         '[terrain]\nextent = [[0.0, 3.0], [0.0, 1.0]]\nexpr = "0"\n'
@@ -178,13 +183,18 @@ def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_pat
         '[[water.regions]]\nkind = "all"\nlevel = 0.2\nvelocity = [2.0, 2.0]\n'
         '[[water.regions]]\nkind = "box"\nlo = [1.0, 0.0]\nhi = [2.0, 1.0]\n'
         "level = 0.5\nvelocity = [2.0, 2.0]\n"
-        "[[walls]]\npoints = [[3.0, 1.0], [0.0, 1.0], [0.0, 0.0], [3.0, 0.0]]\n"
     )
+    back = "[[walls]]\npoints = [[3.0, 1.0], [0.0, 1.0], [0.0, 0.0], [3.0, 0.0]]\n"
     right_wall = "[[walls]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\n"
+    right_open = "[[open]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\nlevel = 0.2\n"
+    sides = "[[walls]]\npoints = [[3.0, 1.0], [0.0, 1.0]]\n"
+    sides += "[[walls]]\npoints = [[0.0, 0.0], [3.0, 0.0]]\n"
+    left_open = "[[open]]\npoints = [[0.0, 1.0], [0.0, 0.0]]\nlevel = 0.2\n"
     ends = {
-        "closed": right_wall,
-        "open": "[[open]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\nlevel = 0.2\n",
-        "no-bulk": right_wall + "[numerics]\nbulk = false\n",
+        "closed": back + right_wall,
+        "open": back + right_open,
+        "no-bulk": back + right_wall + "[numerics]\nbulk = false\n",
+        "both-open": sides + left_open + right_open,
     }
     dt_min, deepest = {}, {}
     for end, text in ends.items():
@@ -195,7 +205,7 @@ def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_pat
             sim.step(0.8)
             deepest[end] = max(deepest[end], float(sim.layers["water"].h.max()))
         dt_min[end] = sim.dt_min  # the last step, cut short to end at 0.8 s, left out
-    for end in ("open", "no-bulk"):
+    for end in ("open", "no-bulk", "both-open"):
         assert dt_min[end] >= 0.5 * dt_min["closed"], (end, dt_min)
         assert deepest[end] <= 2.0 * deepest["closed"], (end, deepest)
 
@@ -721,6 +731,34 @@ def test_water_leaves_through_an_open_line_on_the_edge_of_a_dem(tmp_path):
     state, t = _final_state(tmp_path / "run")
     assert t == 0.5 and s["particles"]["water"] == len(state["water/gid"]) < 1200
     assert s["metrics"]["mass_rel_change"]["water"] == 0.0  # the volume that left counted
+
+
+def test_a_move_through_the_corner_of_an_open_line_and_a_wall_leaves():
+    """A particle that crosses an open line on the line but ends the step past the line's
+    end, where a wall meets it, is beyond both: the line's nearest-point test takes it
+    for fluid (past an end no other open line shares) and the wall's reflection does
+    not see it (it crossed the wall's line beyond the wall's end).  It leaves through the
+    line: before, it stayed, and on the edge of a DEM ended the run (a particle left
+    the terrain: at (3.05238, 0.0485888), t = 0.596 s, in a diagonal outflow)."""
+    from parsph.boundaries import Walls
+    from parsph.scene import Wall
+
+    ext = ((0.05, 3.05), (0.05, 1.05))
+    line = OpenLine(points=((3.05, 0.05), (3.05, 1.05)), level=0.2)  # fluid x < 3.05
+    ob = OpenBoundaries([line], [], 2, ext, lambda p: 0 * p[:, 0], G, 0.05, 1.3)
+    walls = Walls([Wall(points=((0.05, 0.05), (3.05, 0.05)))], 2, ext)  # fluid y > 0.05
+    x_old = np.array([[3.045, 0.06], [3.045, 0.052], [3.0, 0.5], [3.045, 0.5], [3.0, 1.04]])
+    x_new = np.array([[3.0524, 0.0486], [3.0524, 0.0486], [3.01, 0.5], [3.06, 0.5], [3.01, 1.06]])
+    x = x_new.copy()
+    v = np.zeros_like(x)
+    walls.reflect(x_old, x, v)
+    # 0: crossed the line at y = 0.0523, the wall's line at x = 3.0515: neither sees it
+    # 1: crossed the wall's line at x = 3.0494 first: reflected to y = 0.0514, then
+    #    outside the line; 2: inside; 3: through the line; 4: past the line's free end,
+    #    never across it (no wall there: this test's top is open ground)
+    assert x[0].tolist() == x_new[0].tolist() and x[1, 1] == pytest.approx(0.0514)
+    assert ob.leaving(x).tolist() == [False, True, False, True, False]
+    assert ob.leaving(x, x_old).tolist() == [True, True, False, True, False]
 
 
 @pytest.mark.mpi(min_size=2)
