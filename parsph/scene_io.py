@@ -43,9 +43,10 @@ File layout
     #            checked as the DEM: >= 2 x 2 cells, no NODATA/NaN cell, covering
     #            the terrain extent)
     # Regions must lie inside the terrain extent.  A point of the layer's lattice
-    # belongs to the first region containing it; the regions must give the layer at
-    # least one particle (depth > 0 there; a level over the terrain) unless an
-    # [[inflow]] feeds it.
+    # belongs to the first region containing it (a later region does not override an
+    # earlier one: a region whose wet points all lie in earlier regions is refused);
+    # the regions must give the layer at least one particle (depth > 0 there; a level
+    # over the terrain) unless an [[inflow]] feeds it.
 
     [soil]                  # optional (no soil layer when absent); at least one
     spacing = 0.01          #   of [water] and [soil] is required
@@ -623,27 +624,41 @@ def _parse_regions(
 
 
 def _check_layer_seeds(layer, name: str, bed, extent, fed: bool, check_files: bool) -> None:
-    """Raise when ``layer``'s regions give it no particle at all and no inflow feeds it.
+    """Raise when ``layer``'s regions give it no particle at all and no inflow feeds it,
+    or when a region is wet only where earlier regions seed.
 
     As the seeding does, a lattice point belongs to the first region containing
     it and gets a particle where that region's depth there is > 0 (a level above
     the terrain; a depth expression or raster > 0, not NaN).  A layer with no
     particle is an error unless an ``[[inflow]]`` fills it (an empty channel,
     e.g. the built-in ``inflow-channel``); a region that gives none in a layer
-    that has particles from others is accepted.  A level is measured over the
+    that has particles from others is accepted where it is dry (a level at or
+    below the terrain, a depth <= 0), but refused where earlier regions hold all
+    its wet points: a later region does not override an earlier one, and such a
+    region was silently ignored.  A level is measured over the
     terrain (not over a soil layer below) and walls are not considered.
     Unchecked raster files (``check_files = False``) leave the layer unchecked.
     """
-    if layer is None or fed:
+    if layer is None:
         return
     if not check_files and any(r.raster is not None for r in layer.regions):
         return
     found = []
+    seeds = False
     for k, region in enumerate(layer.regions):
         res = check_region(region, bed, extent, layer.spacing, layer.regions[:k])
-        if res.seeds:
-            return
+        seeds = seeds or res.seeds
+        if res.inside and res.wet and not res.seeds:
+            # a later region does not override an earlier one: first match wins
+            raise SceneError(
+                f"{name}.regions[{k}]",
+                "its wet lattice points all belong to earlier regions (a point belongs "
+                "to the first region containing it), so it would seed no particle: "
+                "list it before the regions that contain it, or remove it",
+            )
         found.append(_no_seed_reason(region, res, layer.spacing))
+    if seeds or fed:
+        return
     field = f"{name}.regions[0]" if len(found) == 1 else f"{name}.regions"
     why = found[0] if len(found) == 1 else "; ".join(f"[{k}] {w}" for k, w in enumerate(found))
     raise SceneError(

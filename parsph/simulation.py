@@ -782,7 +782,7 @@ class Simulation:
         :func:`parsph.physics.water.bulk_rates`, and in place of the ``water_relax``
         safeguards there.  The pressure keeps its corrected form.  Without it the
         continuity depth of a 2D flow runs away from the particles' spacing: a bore
-        crossing a thin draining flow squeezed particles from 0.2-0.5 m to 31 m deep
+        crossing a thin draining flow squeezed particles from about 1 m to 31 m deep
         (README "Numerical method").  Not where a kernel holds an open line's or an
         inflow's buffer particles, which are fixed on their lattice: the summation
         depth of a particle running onto them rises, and the line reflects like a wall

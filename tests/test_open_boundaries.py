@@ -163,9 +163,11 @@ def test_water_retreating_from_an_open_line_is_no_worse_than_at_a_wall(tmp_path)
 
 
 def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_path):
-    """A 0.5 m deep block in 0.2 m of water, all running at 2 m/s away from a wall and
-    at 2 m/s into a side wall (Froude 1.4): the bore reflected off the side wall runs
-    through the thin flow draining from the back wall.  The reference is the closed
+    """0.2 m of water running at 2 m/s away from a wall and at 2 m/s into a side wall
+    (Froude 1.4): the bore reflected off the side wall runs through the thin flow
+    draining from the back wall.  (Until 2026-12-24 a box region 0.5 m deep listed
+    after the water's ``kind = "all"`` region stood here: it seeded nothing, since the
+    first region containing a point takes it, and is now refused.)  The reference is the closed
     channel with the conservative bulk.  Without the bulk (an open right end, or
     ``numerics.bulk = false``) the continuity depths ran away from the particles'
     spacing before ``numerics.bulk_depth``: 31 m deep and the step 0.024 of the
@@ -181,8 +183,6 @@ def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_pat
         '[terrain]\nextent = [[0.0, 3.0], [0.0, 1.0]]\nexpr = "0"\n'
         "[water]\nspacing = 0.05\n"
         '[[water.regions]]\nkind = "all"\nlevel = 0.2\nvelocity = [2.0, 2.0]\n'
-        '[[water.regions]]\nkind = "box"\nlo = [1.0, 0.0]\nhi = [2.0, 1.0]\n'
-        "level = 0.5\nvelocity = [2.0, 2.0]\n"
     )
     back = "[[walls]]\npoints = [[3.0, 1.0], [0.0, 1.0], [0.0, 0.0], [3.0, 0.0]]\n"
     right_wall = "[[walls]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\n"
@@ -683,12 +683,6 @@ spacing = 0.05
 [[water.regions]]
 kind = "all"
 level = 0.2
-velocity = [0.5, 0.0]
-[[water.regions]]
-kind = "box"
-lo = [1.05, 0.05]
-hi = [2.05, 1.05]
-level = 0.5
 velocity = [0.5, 0.0]
 [[walls]]
 points = [[3.05, 1.05], [0.05, 1.05]]

@@ -33,7 +33,9 @@ spacing = 0.05
 manning = 0.01
 
 [[water.regions]]
-kind = "all"
+kind = "box"
+lo = [2.0]
+hi = [25.0]
 level = 0.5
 velocity = [0.0]
 
@@ -98,7 +100,9 @@ def test_load_lake_text():
     assert isinstance(s.t_end, float)
     assert s.terrain == Terrain(extent=((0.0, 25.0),), expr="max(0, 0.2 - 0.05*(x-10)**2)")
     assert s.water.spacing == 0.05 and s.water.manning == 0.01 and s.water.density == 1000.0
-    assert s.water.regions[0] == Region(kind="all", level=0.5, velocity=(0.0,))
+    assert s.water.regions[0] == Region(
+        kind="box", lo=(2.0,), hi=(25.0,), level=0.5, velocity=(0.0,)
+    )
     assert s.water.regions[1] == Region(
         kind="box", lo=(1.0,), hi=(2.0,), depth="0.4 - 0.01*x", velocity=("0.1*x",)
     )
@@ -242,7 +246,12 @@ def _mod(path, value, base=None):
         (["water", "regions", 0, "velocity"], [0, 1], "water.regions[0].velocity", "expected 1"),
         (["water", "regions", 1, "velocity"], ["0.1*y"], "water.regions[1].velocity[0]", "'y'"),
         (["water", "regions", 0, "kind"], "boxx", "water.regions[0].kind", "did you mean 'box'"),
-        (["water", "regions", 0, "lo"], [1.0], "water.regions[0].lo", "not used by a region"),
+        (
+            ["water", "regions", 0, "center"],
+            [1.0],
+            "water.regions[0].center",
+            "not used by a region",
+        ),
         (["water", "regions", 1, "lo"], [3.0], "water.regions[1].hi", "must be > lo"),
         (["water", "regions", 1, "hi"], [2.0, 3.0], "water.regions[1].hi", "expected 1"),
         (["water", "regions", 1, "hi"], ..., "water.regions[1].hi", "required"),
@@ -345,7 +354,7 @@ def _dem_scene(dem="valley.asc", **terrain):
         "terrain": {"dem": dem, **terrain},
         "water": {
             "spacing": 0.5,
-            "regions": [{"kind": "raster", "raster": "h0.asc"}, {"kind": "all", "level": 1.0}],
+            "regions": [{"kind": "raster", "raster": "h0.asc"}],
         },
     }
 
@@ -579,11 +588,25 @@ def test_a_soil_layer_without_particles_names_its_region():
     _err(d, "soil.regions[0]", "soil layer would have no particle")
 
 
-def test_a_layer_whose_wet_regions_are_all_covered_names_the_regions():
-    """First match wins: a dry 'all' region first takes every lattice point."""
-    regions = [{"kind": "all", "depth": 0.0}, {"kind": "box", "lo": [1], "hi": [2], "depth": 1}]
-    e = _err(_mod(["water", "regions"], regions), "water.regions", "[1] its wet lattice points")
-    assert "[0] the depth is <= 0" in str(e)
+def test_a_region_whose_wet_points_earlier_regions_hold_is_refused():
+    """First match wins: a region listed after one that contains all its wet points
+    seeds nothing (a later region does not override an earlier one).  It was silently
+    ignored, in a layer with particles from other regions as well as in one without
+    (a dry 'all' region first takes every lattice point): four scenes in this test
+    suite had such a dead region, one of them a 0.5 m deep block its docstring relied
+    on.  A dry region, or one between the lattice points, is still accepted."""
+    box = {"kind": "box", "lo": [1], "hi": [2], "depth": 1}
+    for first in ({"kind": "all", "depth": 0.0}, {"kind": "all", "level": 0.5}):
+        e = _err(_mod(["water", "regions"], [first, box]), "water.regions[1]", "all belong")
+        assert "earlier regions" in str(e) and "list it before" in str(e)
+    assert (
+        len(
+            scene_from_dict(
+                _mod(["water", "regions"], [box, {"kind": "all", "level": 0.5}])
+            ).water.regions
+        )
+        == 2
+    )
 
 
 def test_a_dry_region_beside_wet_ones_and_an_inflow_fed_layer_are_accepted():
