@@ -748,6 +748,26 @@ class OpenBoundaries:
         return {key: np.concatenate([p[key] for p in parts]) for key in own}, reach
 
     def _boundary_state(self, src: dict, foot, inward, k, reach: float, t: float):
+        """Boundary state (eta_b, v_b, ok) at foot points on segments ``k`` of the network
+        (:meth:`_boundary_state_at`), computed once per distinct (foot point, normal,
+        segment): buffer points in a row across a straight line share their foot point
+        (all of them in 1D), and each point's fit is its own, so the values are the
+        same to the bit.  (On a 1 m wide 2D channel whose buffer band a stretched
+        particle had widened, 820 points had 100 distinct foot points.)
+        """
+        if len(foot) < 2:
+            return self._boundary_state_at(src, foot, inward, k, reach, t)
+        key = np.column_stack([foot, inward, k.astype(np.float64)])
+        _, first, back = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        if len(first) == len(foot):
+            return self._boundary_state_at(src, foot, inward, k, reach, t)
+        back = back.reshape(-1)
+        eta_b, v_b, ok = self._boundary_state_at(
+            src, foot[first], inward[first], k[first], reach, t
+        )
+        return eta_b[back], v_b[back], ok[back]
+
+    def _boundary_state_at(self, src: dict, foot, inward, k, reach: float, t: float):
         """Boundary state (eta_b, v_b, ok) at foot points on segments ``k`` of the network.
 
         Two star states from the interior particles ``src``: fitted on the foot point
