@@ -42,6 +42,15 @@ length of half the reach (``STAR_LENGTH``); measured on the 1D pulse
 (dx = 0.05 m) and the 45 deg line (dx = 0.15 m), a fit centred 0.25 / 0.5 / 1
 reach inside and extrapolated to the line reflects 0.0022 / 0.0034 / 0.0075
 and 0.034 / 0.055 / 0.19, against 0.0020 and 0.028 on the line (CHANGELOG).
+Evaluated at the edge of its one-sided cloud, the fit can leave the range of
+its particles; in a jump inside the fit it does so by a part of the jump (19 %
+of a velocity jump 0.3 reach inside).  The foot fit's velocity is therefore
+clipped to its particles' range, normal and tangential
+(:func:`limit_to_neighbours`): unlimited, a Froude-3 bore meeting an open line
+fed the buffer velocities 3 times the particles' and a particle next to the
+line rose past 100 m of depth.  The depth is not clipped (that alone did not
+help); the supercritical fit one reach inside is not either (it extrapolates
+over a whole reach on purpose).
 
 *Missing kernel.*  Where particles have left, a gap of up to about one
 spacing opens between the last particles and the buffer, and a particle i
@@ -230,6 +239,45 @@ def mls_linear(
             for c in range(nf):
                 out[g, c] = shep[c]
     return out, grad, ok
+
+
+@nb.njit(cache=True, parallel=True)
+def limit_to_neighbours(
+    v: np.ndarray, normal: np.ndarray, vj: np.ndarray, start: np.ndarray, nbr: np.ndarray
+) -> np.ndarray:
+    """Clip each fitted velocity ``v[g]`` to its neighbours' range, component by
+    component in the frame of the line: normal ``normal[g]`` (unit) and, in 2D,
+    tangential.
+
+    :math:`u_g \\leftarrow \\min(\\max(u_g, \\min_j u_j), \\max_j u_j)` for
+    :math:`u = v\\cdot n_g` and :math:`v\\cdot t_g`, over the neighbours
+    ``nbr[start[g]:start[g + 1]]`` of the fit (a fit without neighbours is left as it
+    is).  A linear fit evaluated at the edge of a one-sided cloud can leave the range of
+    its data; in a velocity jump inside the fit it does so by a part of the jump.
+    """
+    m, dim = v.shape
+    out = v.copy()
+    for g in nb.prange(m):
+        if start[g + 1] == start[g]:
+            continue
+        nx = normal[g, 0]
+        ny = normal[g, 1] if dim == 2 else 0.0
+        for c in range(dim):  # c = 0: along the normal, c = 1: along the tangent (-ny, nx)
+            ex = nx if c == 0 else -ny
+            ey = ny if c == 0 else nx
+            lo = np.inf
+            hi = -np.inf
+            for q in range(start[g], start[g + 1]):
+                j = nbr[q]
+                u = vj[j, 0] * ex + (vj[j, 1] * ey if dim == 2 else 0.0)
+                lo = min(lo, u)
+                hi = max(hi, u)
+            u = v[g, 0] * ex + (v[g, 1] * ey if dim == 2 else 0.0)
+            du = min(max(u, lo), hi) - u
+            out[g, 0] += du * ex
+            if dim == 2:
+                out[g, 1] += du * ey
+    return out
 
 
 def riemann_state(
@@ -684,6 +732,7 @@ class OpenBoundaries:
         reach: float,
         inward: np.ndarray | None = None,
         depth: float | np.ndarray | None = None,
+        limit: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """MLS fit of (eta, v) of ``fields`` at ``pts``: (eta*, v*, gradients (m, d, 1 + d), ok).
 
@@ -691,7 +740,9 @@ class OpenBoundaries:
         (unit normals, one per point) with fitting length ``STAR_LENGTH * reach``
         and extrapolated linearly to the line, so that the star state comes from
         the interior and not from the last particles, whose state the boundary
-        itself sets.
+        itself sets.  Where ``limit`` (bool per point) holds, v* is clipped to the
+        range of the fit's particles along ``inward`` and along the line
+        (:func:`limit_to_neighbours`).
         """
         m = len(pts)
         if m == 0 or len(fields["x"]) == 0:
@@ -715,7 +766,10 @@ class OpenBoundaries:
         f = np.column_stack([fields["eta"], fields["v"]])
         area = fields["V"] / np.maximum(fields["h"], self.depth_floor)
         out, grad, ok = mls_linear(centre, lt, x, area, fields["l"], f, start, nbr, pts)
-        return out[:, 0], out[:, 1:], grad, ok
+        v = out[:, 1:]
+        if limit is not None and inward is not None and limit.any():
+            v = np.where(limit[:, None], limit_to_neighbours(v, inward, fields["v"], start, nbr), v)
+        return out[:, 0], v, grad, ok
 
     # -------------------------------------------------------------- ghosts
     def with_ghosts(
@@ -776,14 +830,16 @@ class OpenBoundaries:
         state: there the flow at the line is the flow upstream, and a state taken
         from the last particles feeds the buffer back on itself (inflow-channel, a
         supercritical outflow: discharge error 4.9 % with the foot fit, 0.9 % with
-        the inner one).
+        the inner one).  The foot fit's velocity is clipped to its particles' range
+        (module docstring).
         """
         z_b = self.elevation(foot)
         # both star states in one fit (each point's fit is its own: one neighbour search)
         m = len(foot)
         depth = np.repeat([STAR_DEPTH, INNER_DEPTH], m)[:, None]
         twice = np.concatenate([inward, inward])
-        eta_s, v_s, _, ok = self.star(src, np.concatenate([foot, foot]), reach, twice, depth)
+        limit = np.repeat([True, False], m)  # the foot fit (see above)
+        eta_s, v_s, _, ok = self.star(src, np.concatenate([foot, foot]), reach, twice, depth, limit)
         z2 = np.concatenate([z_b, z_b])
         h_s = np.maximum(np.where(ok, eta_s, z2) - z2, 0.0)
         v_s = np.where(ok[:, None], v_s, 0.0)

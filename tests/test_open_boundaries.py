@@ -10,6 +10,7 @@ from parsph.neighbours import build_cells, neighbour_list
 from parsph.open_boundaries import (
     INFLOW_GID_BASE,
     OpenBoundaries,
+    limit_to_neighbours,
     mls_linear,
     riemann_state,
     series_value,
@@ -67,6 +68,48 @@ def test_mls_linear_exact_at_a_truncated_kernel(dim, rng):
     assert ok[0]
     assert out[0] == pytest.approx([1.0 + at[0] @ coef, 2.0 - at[0] @ coef], abs=1e-12)
     assert grad[0, :, 0] == pytest.approx(coef, abs=1e-11)
+
+
+def test_limit_to_neighbours_clips_in_the_frame_of_the_line():
+    """Normal and tangential components are clipped to the neighbours' ranges, the
+    same in any frame: rotating the data rotates the result."""
+    vj = np.array([[-1.0, 0.5], [-2.0, 1.5], [-1.5, 1.0]])
+    start, nbr = np.array([0, 3, 6, 6]), np.array([0, 1, 2, 0, 1, 2])
+    v = np.array([[-3.0, 0.0], [-1.2, 1.1], [5.0, 5.0]])  # outside, inside, no neighbour
+    n = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+    out = limit_to_neighbours(v, n, vj, start, nbr)
+    assert np.array_equal(out, [[-2.0, 0.5], [-1.2, 1.1], [5.0, 5.0]])
+    c, s = math.cos(0.7), math.sin(0.7)
+    rot = np.array([[c, -s], [s, c]])
+    turned = limit_to_neighbours(v @ rot.T, n @ rot.T, vj @ rot.T, start, nbr)
+    assert turned == pytest.approx(out @ rot.T, abs=1e-14)
+    one = limit_to_neighbours(v[:, :1], n[:, :1], vj[:, :1], start, nbr)  # 1D
+    assert np.array_equal(one[:, 0], [-2.0, -1.2, 5.0])
+
+
+def test_the_foot_fit_stays_within_its_particles_velocities():
+    """A velocity jump inside the foot fit: the linear fit evaluated at the line, the
+    edge of its one-sided cloud, overshoots the particles' velocities by a part of the
+    jump (normal and tangential); limited, it stays within them.  Unlimited, such a
+    boundary state fed a particle next to a line at Froude 3 until it was 100 m deep
+    (test_a_froude_3_outflow_through_two_open_lines_stays_sound)."""
+    line = OpenLine(points=((0.0, 1.0), (0.0, 0.0)), level=0.2)  # fluid on the left: x > 0
+    ob = OpenBoundaries(
+        [line], [], 2, ((0.0, 1.0), (0.0, 1.0)), lambda p: 0.0 * p[:, 0], G, 0.05, 1.3
+    )
+    g1 = np.arange(0.025, 1.0, 0.05)
+    x = np.stack(np.meshgrid(g1, g1, indexing="ij"), -1).reshape(-1, 2)
+    v = np.where(x[:, :1] < 0.15, [[-1.0, 0.5]], [[-4.0, 2.0]])  # the jump 0.15 m inside
+    fields = {"x": x, "gid": np.arange(len(x)), "l": np.full(len(x), 0.065), "v": v}
+    fields |= {"eta": np.full(len(x), 0.2), "h": np.full(len(x), 0.2)}
+    fields["V"] = 0.2 * 0.05**2 * np.ones(len(x))
+    foot = np.array([[0.0, 0.5]])
+    inward = np.array([[1.0, 0.0]])
+    free = ob.star(fields, foot, 0.5, inward, 0.0)[1][0]
+    held = ob.star(fields, foot, 0.5, inward, 0.0, np.array([True]))[1][0]
+    assert free[0] > -1.0 + 0.1 and free[1] < 0.5 - 0.05  # beyond the near particles
+    assert -4.0 <= held[0] <= -1.0 and 0.5 <= held[1] <= 2.0
+    assert held[0] == -1.0 and held[1] == 0.5
 
 
 def test_series_value():
@@ -162,6 +205,22 @@ def test_water_retreating_from_an_open_line_is_no_worse_than_at_a_wall(tmp_path)
     assert deepest["open"] <= 2.0 * deepest["wall"]
 
 
+def _smallest_step_and_deepest(tmp_path, body, ends, t_end, max_steps):
+    """Step ``body`` + each of ``ends`` (name -> TOML text) to ``t_end``: the smallest
+    step (the last one, cut short to end at ``t_end``, left out) and the deepest water
+    of every step, per end; a collapsed run stops after ``max_steps``."""
+    dt_min, deepest = {}, {}
+    for end, text in ends.items():
+        (tmp_path / f"{end}.toml").write_text(body + text)
+        sim = Simulation(resolve(str(tmp_path / f"{end}.toml")).scene)
+        deepest[end] = 0.0
+        while sim.t < t_end and sim.steps < max_steps:
+            sim.step(t_end)
+            deepest[end] = max(deepest[end], float(sim.layers["water"].h.max()))
+        dt_min[end] = sim.dt_min
+    return dt_min, deepest
+
+
 def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_path):
     """0.2 m of water running at 2 m/s away from a wall and at 2 m/s into a side wall
     (Froude 1.4): the bore reflected off the side wall runs through the thin flow
@@ -196,18 +255,40 @@ def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_pat
         "no-bulk": back + right_wall + "[numerics]\nbulk = false\n",
         "both-open": sides + left_open + right_open,
     }
-    dt_min, deepest = {}, {}
-    for end, text in ends.items():
-        (tmp_path / f"{end}.toml").write_text(body + text)
-        sim = Simulation(resolve(str(tmp_path / f"{end}.toml")).scene)
-        deepest[end] = 0.0
-        while sim.t < 0.8 and sim.steps < 2000:  # a collapsed run stops here
-            sim.step(0.8)
-            deepest[end] = max(deepest[end], float(sim.layers["water"].h.max()))
-        dt_min[end] = sim.dt_min  # the last step, cut short to end at 0.8 s, left out
+    dt_min, deepest = _smallest_step_and_deepest(tmp_path, body, ends, 0.8, 2000)
     for end in ("open", "no-bulk", "both-open"):
         assert dt_min[end] >= 0.5 * dt_min["closed"], (end, dt_min)
         assert deepest[end] <= 2.0 * deepest["closed"], (end, deepest)
+
+
+def test_a_froude_3_outflow_through_two_open_lines_stays_sound(tmp_path):
+    """A 0.5 m deep block in 0.2 m of water, all at [4, 4] m/s (Froude 2.9 and 4.0),
+    into a side wall, out through open lines at both ends; the reference is the closed
+    channel.  Where the bore off the side wall meets the right line the jump lies
+    inside the foot fits of the boundary state, whose velocities (normal and
+    tangential) overshot the particles' (to 15 m/s against 4-5 m/s) and fed the
+    particles next to the line: until 2026-12-24 depths to 243 m and the step 4.5e-6 s
+    (0.014 of the reference's) within 0.3 s.  Now the foot fit's velocity is limited to
+    its particles' range: 3.42 m against 3.33 m, the step 1.02 of the reference's."""
+    body = (
+        '[scene]\nname = "froude3"\ndim = 2\nt_end = 0.3\n'
+        '[terrain]\nextent = [[0.0, 3.0], [0.0, 1.0]]\nexpr = "0"\n'
+        "[water]\nspacing = 0.05\n"
+        '[[water.regions]]\nkind = "box"\nlo = [1.0, 0.0]\nhi = [2.0, 1.0]\nlevel = 0.5\n'
+        "velocity = [4.0, 4.0]\n"
+        '[[water.regions]]\nkind = "all"\nlevel = 0.2\nvelocity = [4.0, 4.0]\n'
+        "[[walls]]\npoints = [[3.0, 1.0], [0.0, 1.0]]\n"
+        "[[walls]]\npoints = [[0.0, 0.0], [3.0, 0.0]]\n"
+    )
+    ends = {
+        "closed": "[[walls]]\npoints = [[0.0, 1.0], [0.0, 0.0]]\n"
+        "[[walls]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\n",
+        "open": "[[open]]\npoints = [[0.0, 1.0], [0.0, 0.0]]\nlevel = 0.2\n"
+        "[[open]]\npoints = [[3.0, 0.0], [3.0, 1.0]]\nlevel = 0.2\n",
+    }
+    dt_min, deepest = _smallest_step_and_deepest(tmp_path, body, ends, 0.3, 1500)
+    assert dt_min["open"] >= 0.5 * dt_min["closed"], dt_min
+    assert deepest["open"] <= 2.0 * deepest["closed"], deepest
 
 
 # ---------------------------------------------------------------------------
@@ -426,7 +507,7 @@ def test_reflection_1d_wall_case():
 
 @pytest.mark.slow
 def test_supercritical_bore_leaves():
-    """Measured: 0.024 (0.0126 m at 0.5 m before the line, 5.8e-6 m at 2 m; bore 0.52 m)."""
+    """Measured: 0.0031 (2026-12-24; 0.024 when this test was written)."""
     _, m, _ = simulate("reflection-1d", **{"params.case": "bore"})
     assert m["reflection_coefficient"] <= 0.03
     assert m["volume_budget_error_rel"] <= 1e-12
@@ -443,8 +524,9 @@ def test_still_water_1d_open_ends():
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["line45", "curved"])
 def test_reflection_2d(case):
-    """At the scene's spacing 0.1 m (measured: 0.026 line45, 0.038 curved).  The reflected
-    signal is this run minus a reference run whose walls are too far to be felt."""
+    """At the scene's spacing 0.1 m (measured 2026-12-24: 0.029 line45, 0.046 curved).
+    The reflected signal is this run minus a reference run whose walls are too far to be
+    felt."""
     _, m, _ = simulate("reflection-2d", **{"params.case": case, "params.wall_case": False})
     assert m["incident_amplitude"] > 0.005
     assert m["reflection_coefficient"] <= 0.05
