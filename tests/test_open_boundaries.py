@@ -262,14 +262,15 @@ def test_without_the_bulk_a_bore_through_thin_draining_water_stays_sound(tmp_pat
 
 
 def test_a_froude_3_outflow_through_two_open_lines_stays_sound(tmp_path):
-    """A 0.5 m deep block in 0.2 m of water, all at [4, 4] m/s (Froude 2.9 and 4.0),
-    into a side wall, out through open lines at both ends; the reference is the closed
-    channel.  Where the bore off the side wall meets the right line the jump lies
-    inside the foot fits of the boundary state, whose velocities (normal and
-    tangential) overshot the particles' (to 15 m/s against 4-5 m/s) and fed the
-    particles next to the line: until 2026-12-24 depths to 243 m and the step 4.5e-6 s
-    (0.014 of the reference's) within 0.3 s.  Now the foot fit's velocity is limited to
-    its particles' range: 3.42 m against 3.33 m, the step 1.02 of the reference's."""
+    """A 0.5 m deep block in 0.2 m of water, all at [4, 4] m/s (Froude 2.6 and 4.0; 1.8
+    and 2.9 across the lines), into a side wall, out through open lines at both ends;
+    the reference is the closed channel.  Where the bore off the side wall meets the
+    right line the jump lies inside the foot fits of the boundary state, whose
+    velocities (normal and tangential) overshot the particles' (to 15 m/s against
+    4-5 m/s) and fed the particles next to the line: until 2026-12-24 depths to 243 m
+    and the step 4.5e-6 s (0.014 of the reference's) within 0.3 s.  Now the foot fit's
+    velocity is limited to its particles' range: 3.42 m against 3.33 m, the step 1.02
+    of the reference's."""
     body = (
         '[scene]\nname = "froude3"\ndim = 2\nt_end = 0.3\n'
         '[terrain]\nextent = [[0.0, 3.0], [0.0, 1.0]]\nexpr = "0"\n'
