@@ -243,11 +243,16 @@ def mls_linear(
 
 @nb.njit(cache=True, parallel=True)
 def limit_to_neighbours(
-    v: np.ndarray, normal: np.ndarray, vj: np.ndarray, start: np.ndarray, nbr: np.ndarray
+    v: np.ndarray,
+    normal: np.ndarray,
+    vj: np.ndarray,
+    start: np.ndarray,
+    nbr: np.ndarray,
+    which: np.ndarray,
 ) -> np.ndarray:
-    """Clip each fitted velocity ``v[g]`` to its neighbours' range, component by
-    component in the frame of the line: normal ``normal[g]`` (unit) and, in 2D,
-    tangential.
+    """Clip each fitted velocity ``v[g]`` with ``which[g]`` to its neighbours' range,
+    component by component in the frame of the line: normal ``normal[g]`` (unit) and,
+    in 2D, tangential; the others are returned as they are.
 
     :math:`u_g \\leftarrow \\min(\\max(u_g, \\min_j u_j), \\max_j u_j)` for
     :math:`u = v\\cdot n_g` and :math:`v\\cdot t_g`, over the neighbours
@@ -258,7 +263,7 @@ def limit_to_neighbours(
     m, dim = v.shape
     out = v.copy()
     for g in nb.prange(m):
-        if start[g + 1] == start[g]:
+        if not which[g] or start[g + 1] == start[g]:
             continue
         nx = normal[g, 0]
         ny = normal[g, 1] if dim == 2 else 0.0
@@ -768,7 +773,7 @@ class OpenBoundaries:
         out, grad, ok = mls_linear(centre, lt, x, area, fields["l"], f, start, nbr, pts)
         v = out[:, 1:]
         if limit is not None and inward is not None and limit.any():
-            v = np.where(limit[:, None], limit_to_neighbours(v, inward, fields["v"], start, nbr), v)
+            v = limit_to_neighbours(v, inward, fields["v"], start, nbr, limit)
         return out[:, 0], v, grad, ok
 
     # -------------------------------------------------------------- ghosts

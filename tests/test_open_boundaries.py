@@ -77,14 +77,18 @@ def test_limit_to_neighbours_clips_in_the_frame_of_the_line():
     start, nbr = np.array([0, 3, 6, 6]), np.array([0, 1, 2, 0, 1, 2])
     v = np.array([[-3.0, 0.0], [-1.2, 1.1], [5.0, 5.0]])  # outside, inside, no neighbour
     n = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
-    out = limit_to_neighbours(v, n, vj, start, nbr)
+    every = np.ones(3, bool)
+    out = limit_to_neighbours(v, n, vj, start, nbr, every)
     assert np.array_equal(out, [[-2.0, 0.5], [-1.2, 1.1], [5.0, 5.0]])
     c, s = math.cos(0.7), math.sin(0.7)
     rot = np.array([[c, -s], [s, c]])
-    turned = limit_to_neighbours(v @ rot.T, n @ rot.T, vj @ rot.T, start, nbr)
+    turned = limit_to_neighbours(v @ rot.T, n @ rot.T, vj @ rot.T, start, nbr, every)
     assert turned == pytest.approx(out @ rot.T, abs=1e-14)
-    one = limit_to_neighbours(v[:, :1], n[:, :1], vj[:, :1], start, nbr)  # 1D
+    one = limit_to_neighbours(v[:, :1], n[:, :1], vj[:, :1], start, nbr, every)  # 1D
     assert np.array_equal(one[:, 0], [-2.0, -1.2, 5.0])
+    first = limit_to_neighbours(v, n, vj, start, nbr, np.array([True, False, False]))
+    assert np.array_equal(first, [[-2.0, 0.5], [-1.2, 1.1], [5.0, 5.0]])
+    assert np.array_equal(limit_to_neighbours(v, n, vj, start, nbr, ~every), v)
 
 
 def test_the_foot_fit_stays_within_its_particles_velocities():
