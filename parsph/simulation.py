@@ -833,7 +833,10 @@ class Simulation:
         if n == 0:
             return math.inf
         c = water.wave_speed(depth, self.g)
-        speed = np.sqrt(np.sum(wk.v[:n] ** 2, axis=1))
+        # a speed beyond 1e154 m/s overflows to inf and the step to 0 s, which the
+        # step-collapse guard reports as the run's failure; no warning on the way
+        with np.errstate(over="ignore"):
+            speed = np.sqrt(np.sum(wk.v[:n] ** 2, axis=1))
         return float(np.min(wk.l[:n] / (c + speed + 1e-300)))
 
     def _check_term(self, name: str, x, values, term: str) -> None:
