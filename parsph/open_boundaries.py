@@ -73,11 +73,41 @@ counterpart of the free-edge term (:func:`parsph.physics.water.edge_drop`,
 which drops the surface to the bed instead).  Without it the two self terms
 :math:`g\\,\\delta\\eta_i D_i` and :math:`h_i\\,\\delta v_i\\cdot D_i` of the
 difference forms feed each other (growth rate :math:`\\sim c|D_i|`): a 2D
-open line went unstable within 3 s at dx = 0.1-0.15 m.  An absorbing line creates
-no particles: water running away from it (an inflow through it) leaves it
-behind as a free edge; a prescribed inflow is an ``[[inflow]]`` line.  The ``outflow``
+open line went unstable within 3 s at dx = 0.1-0.15 m.  The ``outflow``
 treatment (for a layer without a still-water state, e.g. soil) always keeps
 the star state.
+
+*Inflow through an absorbing line* (:class:`Emitters`).  Where the boundary
+state flows into the domain (:math:`u_b < 0`: the trough of a leaving wave, a
+line whose still level stands above the water inside), water must come in,
+or the water inside retreats from the line and leaves it behind as a free
+edge, which reflects like a wall (a trough of 5 % of the depth leaving the 1D
+channel came back at 0.96 of its amplitude, off a wall 0.94).  Each buffer
+point of the first lattice row beyond an absorbing line (within one spacing
+of it, its foot on a segment, not in a corner's wedge) stands for a length
+:math:`w` of line (half the gaps to its neighbours' foot points along the
+line; 1 in 1D) and heads a column of virtual particles :math:`\\delta =
+\\Delta x^d / w` apart (one spacing along a lattice axis) that moves along the
+inward normal at the boundary state's inward speed :math:`-u_b` of its foot
+point (0 where the boundary state is dry or not fitted).  The column's
+advance :math:`a` sums :math:`-u_b\\,\\Delta t` over the steps (an outflow takes
+it back to the lattice point, :math:`a = 0`, at most).  A virtual particle
+that crosses the line (:math:`a \\ge d`, the point's distance to the line)
+becomes a real one at :math:`x + a\\,n` with the boundary state,
+:math:`h = \\eta_b - Z`, volume :math:`h\\,\\Delta x^d`, and :math:`a` falls by
+:math:`\\delta`: the inflow discharge per unit width is :math:`h_b u_b`,
+whatever the line's angle to the lattice.  Where the boundary state is
+thinner than ``MADE_VOLUME_MIN`` = 1/2 of the still depth :math:`h_\\infty`
+(a supercritical flow away from the line: the still water outside follows it
+as a thin film) the particles made hold :math:`h_{ref}\\,\\Delta x^d` with
+:math:`h_{ref} = h_\\infty / 2` and the column advances at
+:math:`-u_b h_b / h_{ref}`, the same discharge in fewer particles: made with
+the film's volume (down to 8e-8 m^3 at 0.05 m spacing) they were squeezed to
+a smoothing length of 1.6 mm and the step collapsed.  The boundary state of these
+points is fitted by the rank that owns them (as an inflow's interior state)
+and the advances are the same on every rank; the created particles' ids are
+``ABSORB_GID_BASE + p * ABSORB_GID_SPAN + c`` (point p, its c-th particle)
+and their volume goes to :attr:`OpenBoundaries.volume_in`.
 
 Particles that cross an open line are removed after the step and their volume
 is added to :attr:`OpenBoundaries.volume_out`; particles created by an inflow
@@ -127,6 +157,10 @@ STAR_LENGTH = 0.5  # fitting length of the star-state fit, in units of the reach
 OPEN_CODE = np.int64(1) << np.int64(14)  # open ghost gid = gid + (k + 1) * OPEN_CODE * stride
 INFLOW_GID_BASE = np.int64(1) << np.int64(34)  # first gid of particles created by inflows
 INFLOW_GID_SPAN = np.int64(1) << np.int64(30)  # gids reserved per inflow line
+MAX_INFLOWS = 16  # inflow gids stay below ABSORB_GID_BASE
+ABSORB_GID_BASE = INFLOW_GID_BASE + MAX_INFLOWS * INFLOW_GID_SPAN  # 2^35: made at open lines
+ABSORB_GID_SPAN = np.int64(1) << np.int64(20)  # gids reserved per emitting lattice point
+MADE_VOLUME_MIN = 0.5  # of a still-water particle's: the least volume made at an open line
 
 
 def series_value(spec: float | Sequence[Sequence[float]] | None, t: float) -> float:
@@ -613,6 +647,85 @@ class InflowLine:
         return (self.advance - r - 0.5) * self.dx
 
 
+class Emitters:
+    """The first buffer row beyond the absorbing lines, where inflow through them enters
+    (module docstring, "Inflow through an absorbing line").
+
+    Attributes
+    ----------
+    x, foot, inward, k, d : lattice points, their foot points, inward normals,
+        segments and distances to the line
+    share : length of line each point stands for (half the gaps to its neighbours
+        along the line, to a line's ends; 1 in 1D)
+    spacing : its column's spacing, :math:`\\Delta x^d / share`
+    advance : advance (m) of each point's column of virtual particles
+    count : particles each point has made so far
+    """
+
+    def __init__(self, net: OpenNetwork, absorbing: np.ndarray) -> None:
+        b = net.buffer(net.dx)
+        k, d, dist, foot, inward, _ = net.locate(b["x"])
+        on_segment = np.abs(np.abs(d) - dist) <= 1e-9 * net.dx  # not a corner's wedge
+        sel = on_segment & absorbing[net.line[k]] & (dist < net.dx)
+        self.x = np.ascontiguousarray(b["x"][sel])
+        self.foot = np.ascontiguousarray(foot[sel])
+        self.inward = np.ascontiguousarray(inward[sel])
+        self.k = k[sel]
+        self.d = dist[sel]
+        if len(self.x) * ABSORB_GID_SPAN > (GHOST_STRIDE - ABSORB_GID_BASE):
+            raise ValueError(
+                f"open boundary: {len(self.x)} lattice points along the absorbing lines, more "
+                "than their particle ids allow (a coarser spacing or shorter lines)"
+            )
+        # the length of line each point stands for, and its column's spacing (the
+        # lattice's area per point over that length)
+        self.share = _shares(net, self.k, self.foot)
+        self.spacing = net.dx**net.dim / self.share
+        self.gid0 = ABSORB_GID_BASE + np.arange(len(self.x), dtype=np.int64) * ABSORB_GID_SPAN
+        self.advance = np.zeros(len(self.x))
+        self.count = np.zeros(len(self.x), np.int64)
+        self.state_t = math.nan
+        self.eta_b = np.full(len(self.x), np.nan)
+        self.v_b = np.zeros((len(self.x), net.dim))
+        self.inflow = np.zeros(len(self.x))  # the columns' speed (m/s), 0 where none
+        self.h_ref = np.zeros(len(self.x))  # depth of the particles made (m)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def _shares(net: OpenNetwork, k: np.ndarray, foot: np.ndarray) -> np.ndarray:
+    """Length of line each of the foot points ``foot`` (on segments ``k``) stands for:
+    half the distance to each neighbour along its line, and to the line's ends (a
+    closed line wraps round); 1 in 1D."""
+    if net.dim == 1:
+        return np.ones(len(k))
+    seg_line = net.line
+    start = np.zeros(len(seg_line))  # arc length at each segment's start, along its line
+    for ln in np.unique(seg_line):
+        segs = np.flatnonzero(seg_line == ln)
+        start[segs] = np.concatenate([[0.0], np.cumsum(net.length[segs])[:-1]])
+    s = start[k] + np.sum((foot - net.p0[k]) * net.t[k], axis=1)
+    share = np.zeros(len(k))
+    for ln in np.unique(seg_line[k]):
+        segs = np.flatnonzero(seg_line == ln)
+        total = float(net.length[segs].sum())
+        end = net.p0[segs[-1]] + net.length[segs[-1]] * net.t[segs[-1]]
+        closed = bool(np.abs(end - net.p0[segs[0]]).max() <= 1e-9 * max(1.0, total))
+        idx = np.flatnonzero(seg_line[k] == ln)
+        order = idx[np.argsort(s[idx], kind="stable")]
+        ss = s[order]
+        if closed:
+            gaps = np.diff(np.concatenate([ss, [ss[0] + total]]))
+            share[order] = 0.5 * (gaps + np.roll(gaps, 1))
+        else:
+            inner = np.diff(ss)
+            left = np.concatenate([[2.0 * ss[0]], inner])  # to the line's start, twice
+            right = np.concatenate([inner, [2.0 * (total - ss[-1])]])
+            share[order] = 0.5 * (left + right)
+    return share
+
+
 # ---------------------------------------------------------------------------
 # All open boundaries of one layer
 # ---------------------------------------------------------------------------
@@ -659,6 +772,14 @@ class OpenBoundaries:
         ]
         self.l_factor = l_factor
         self.net = OpenNetwork(self.lines, dim, extent, spacing) if self.lines else None
+        if len(self.inflows) > MAX_INFLOWS:
+            raise ValueError(f"open boundary: more than {MAX_INFLOWS} inflow lines")
+        absorbing_lines = np.array([ln.absorbing for ln in self.lines], bool)
+        self.emit = (
+            Emitters(self.net, absorbing_lines) if absorbing_lines.any() else None
+        )  # inflow through absorbing lines
+        if self.emit is not None and len(self.emit) == 0:
+            self.emit = None
         self.buffer_code = OPEN_CODE * GHOST_STRIDE * np.int64(1 + len(self.lines) + 32)
         self.active = np.zeros(0, bool)  # owned particles given a ghost by the last with_ghosts
         self._out_parts: list[np.ndarray] = []  # volumes of the particles removed
@@ -703,6 +824,8 @@ class OpenBoundaries:
             {k: getattr(inf, k) for k in ("advance", "rows_made", "state_t", "h_in", "u_in")}
             for inf in self.inflows
         ]
+        if self.emit is not None:  # the same on every rank
+            out["emit"] = {"advance": self.emit.advance.copy(), "count": self.emit.count.copy()}
         return out
 
     def restore_state(self, state: dict, seam: Seam) -> None:
@@ -714,6 +837,15 @@ class OpenBoundaries:
             inf.advance, inf.state_t = float(st["advance"]), float(st["state_t"])
             inf.rows_made = int(st["rows_made"])
             inf.h_in, inf.u_in = float(st["h_in"]), float(st["u_in"])
+        if self.emit is not None:
+            if "emit" not in state:
+                raise ValueError(
+                    "checkpoint: no state of the absorbing lines' inflow (written by an "
+                    "older parsph); restart the run from its start"
+                )
+            self.emit.advance = np.array(state["emit"]["advance"], float)
+            self.emit.count = np.array(state["emit"]["count"], np.int64)
+            self.emit.state_t = math.nan
 
     def replicate(self, seam: Seam) -> None:
         """Every rank gets the removed and created volumes of all ranks (before the run
@@ -792,6 +924,7 @@ class OpenBoundaries:
         self.eta_b = np.full(n, np.nan)  # set by the open lines, if any
         self.v_b = np.full((n, self.dim), np.nan)
         if self.lines:
+            self._emitter_state(own, reach, t, seam)
             g = self._lattice_ghosts(own, reach, t)
             if g is not None:
                 parts.append(g)
@@ -916,6 +1049,40 @@ class OpenBoundaries:
         g["V"] = g["h"] * net.dx**self.dim
         g["l"] = np.full(m, l_buf)
         return g
+
+    def _emitter_state(self, own: dict, reach: float, t: float, seam: Seam | None) -> None:
+        """Boundary state at the emitters' foot points at ``t`` (once per time), from the
+        rank that owns the point just inside the line (collective under a ``seam``)."""
+        em = self.emit
+        if em is None or em.state_t == t:
+            return
+        m, dim = len(em), self.dim
+        row = np.full((m, 2 + dim), np.nan)  # eta_b, v_b, ok
+        x = own["x"]
+        if len(x):
+            dist = self.net.locate(x)[2]
+            near = np.nonzero(dist < 3.0 * reach)[0]
+            if len(near):
+                src = {key: own[key][near] for key in ("x", "gid", "l", "eta", "v", "V", "h")}
+                eta_b, v_b, ok = self._boundary_state(src, em.foot, em.inward, em.k, reach, t)
+                row = np.column_stack([eta_b, v_b, ok.astype(float)])
+        if seam is not None:
+            row = seam.pick(row, seam.owns(em.foot + em.d[:, None] * em.inward))
+        ok = row[:, -1] > 0.0
+        em.eta_b = row[:, 0]
+        em.v_b = np.where(ok[:, None], row[:, 1 : 1 + dim], 0.0)
+        z = self.elevation(em.foot)
+        h_b = np.where(ok, em.eta_b - z, 0.0)
+        level = np.array([series_value(ln.level, t) for ln in self.lines])[self.net.line[em.k]]
+        # the particles made hold h_b dx^d, but at least MADE_VOLUME_MIN of a still-water
+        # particle's: the column then advances slower, so that the discharge stays h_b u_b
+        em.h_ref = np.maximum(h_b, MADE_VOLUME_MIN * (level - z))
+        u_in = np.sum(em.v_b * em.inward, axis=1)
+        wet = ok & (h_b > self.depth_floor)
+        slow = wet & (em.h_ref > h_b)
+        em.inflow = np.where(slow, u_in * h_b / np.where(slow, em.h_ref, 1.0), u_in)
+        em.inflow = np.where(wet, em.inflow, 0.0)
+        em.state_t = t
 
     def _inflow_state(
         self, inf: InflowLine, own: dict, reach: float, t: float, seam: Seam | None = None
@@ -1074,10 +1241,57 @@ class OpenBoundaries:
                 "V": V[mine],
             }
             if mine.any():
-                self._in_parts.append(new["V"].copy())
-                for key, a in layer.arrays().items():
-                    setattr(layer, key, np.ascontiguousarray(np.concatenate([a, new[key]])))
+                self._add(layer, new)
             inf.rows_made = last + 1
+        self._emit(layer, t, dt, owns)
+
+    def _emit(
+        self, layer: Layer, t: float, dt: float, owns: Callable[[np.ndarray], np.ndarray] | None
+    ) -> None:
+        """Advance the emitters' columns over ``[t, t + dt]`` and make the particles that
+        crossed their line (module docstring, "Inflow through an absorbing line")."""
+        em = self.emit
+        if em is None or em.state_t != t:
+            return
+        # an outflow takes a column back to its lattice point at most, not behind where
+        # its last particle left it
+        step = em.inflow * dt
+        back = np.maximum(em.advance + step, np.minimum(em.advance, 0.0))
+        em.advance = np.where(step > 0.0, em.advance + step, back)
+        dx = self.net.dx
+        sp = em.spacing
+        cross = (step > 0.0) & (em.advance >= em.d)  # only a column that advanced crosses
+        made = np.where(cross, np.floor((em.advance - em.d) / sp) + 1.0, 0.0)
+        made = made.astype(np.int64)
+        if not made.any():
+            return
+        p = np.repeat(np.arange(len(em)), made)
+        j = np.arange(len(p)) - np.repeat(np.cumsum(made) - made, made)  # 0.. made-1
+        a = em.advance[p] - j * sp[p]  # >= d: inside the line by a - d
+        xn = em.x[p] + a[:, None] * em.inward[p]
+        gid = em.gid0[p] + em.count[p] + j
+        em.advance = em.advance - made * sp
+        em.count = em.count + made
+        if np.any(em.count >= ABSORB_GID_SPAN):
+            raise ValueError("open boundary: an absorbing line's point made too many particles")
+        h = np.maximum(em.eta_b[p] - self.elevation(xn), self.depth_floor)
+        mine = np.ones(len(p), bool) if owns is None else np.asarray(owns(xn), bool)
+        if not mine.any():
+            return
+        new = {
+            "gid": gid[mine],
+            "x": np.ascontiguousarray(xn[mine]),
+            "v": np.ascontiguousarray(em.v_b[p][mine]),
+            "h": h[mine],
+            "V": em.h_ref[p][mine] * dx**self.dim,
+        }
+        self._add(layer, new)
+
+    def _add(self, layer: Layer, new: dict[str, np.ndarray]) -> None:
+        """Append the particles ``new`` (the layer's arrays) and count their volume in."""
+        self._in_parts.append(new["V"].copy())
+        for key, arr in layer.arrays().items():
+            setattr(layer, key, np.ascontiguousarray(np.concatenate([arr, new[key]])))
 
 
 def _depth_from_invariant(q: float, r_star: float, g: float) -> float:

@@ -363,6 +363,23 @@ def test_restart_equivalence_open_boundary(tmp_path):
     assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
 
 
+def test_restart_equivalence_inflow_through_an_open_line(tmp_path):
+    """1 -> 1 rank, the pulse's trough leaving: water comes in through the line.
+    Restarted between two of the particles made there, the run (its ids, the columns'
+    advances) and its volume budget continue bitwise."""
+    trough = (PULSE[0], dict(PULSE[1], **{"params.amplitude": "-0.05"}))
+    full = _run(trough, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=100, keep=0))
+    assert full["metrics"]["volume_in"] > 0.2  # the trough's deficit came in
+    middle = [
+        p
+        for p in list_checkpoints(tmp_path / "full")
+        if 0 < read_checkpoint(p).simulation["open_water"]["emit"]["count"].sum() < 3
+    ]
+    assert middle, "no checkpoint between the first particles made at the line"
+    again = _restart(middle[0], tmp_path / "again")
+    assert_same_run(tmp_path / "full", tmp_path / "again", full, again)
+
+
 def test_restart_equivalence_soil_leaving_an_open_line(tmp_path):
     """1 -> 1 rank, a soil layer flowing out across an open line (its outflow buffers
     are rebuilt from the state): restarted after soil particles left, the run and the

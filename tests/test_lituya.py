@@ -184,7 +184,9 @@ def test_energy_never_grows(default_run):
 def test_cases_a_and_b_gauges_agree_within_5_percent():
     """Seed Figs. 9 and 11: the absorbing end (A) against a 12 km flat floor (B), gauge at
     885 m, compared up to the end of the run, before any reflection from B's wall
-    (measured 4.12 % of the peak over the 60 s run; 4.13 % before that relaxation
+    (measured 3.48 % of the peak over the 60 s run, 2026-12-24; 4.15 % before absorbing
+    lines let water in, 4.12 % before the foot fit's velocity was limited, 4.13 % before
+    that relaxation
     acted in the lines' active zone too, 3.94 % before the bulk's depth
     relaxation acted on flat beds without the bulk, 3.78 % before particles far from an
     open line stopped taking its boundary state, 3.15 % before the submerged soil's

@@ -8,6 +8,8 @@ import pytest
 
 from parsph.neighbours import build_cells, neighbour_list
 from parsph.open_boundaries import (
+    ABSORB_GID_BASE,
+    ABSORB_GID_SPAN,
     INFLOW_GID_BASE,
     OpenBoundaries,
     limit_to_neighbours,
@@ -505,6 +507,79 @@ def test_reflection_1d_pulse():
 
 
 @pytest.mark.slow
+def test_a_trough_leaves_through_an_open_line():
+    """The pulse's trough (amplitude -5 % of the depth, u = 2 (c - c0) < 0): the water
+    runs away from the line while it leaves, so water comes in through the line.
+    Before, no particle was made there and the line reflected the trough as a wall
+    does: 0.958 (the wall 0.944).  Measured 2026-12-24: 0.0595 / 0.0331 / 0.0244 at
+    spacings 0.1 / 0.05 / 0.025 m (the crest 0.0038 at 0.05 m); the pulse's 0.03 is
+    asserted at 0.025 m (CHANGELOG: what is left at the scene's 0.05 m)."""
+    sets = {"params.amplitude": -0.05, "params.spacing": 0.025, "params.compare": False}
+    _, m, _ = simulate("reflection-1d", **sets)
+    assert m["incident_amplitude"] > 0.045
+    assert m["reflection_coefficient"] <= 0.03
+    assert m["volume_in"] > 0.2  # the trough's deficit, 0.27 m^2, came in through the line
+    assert m["volume_budget_error_rel"] <= 1e-12
+
+
+def test_an_open_line_above_the_water_fills_the_channel_to_its_level(tmp_path):
+    """Still water 1 m deep between two open lines whose still level is 1.05 m: a wave
+    comes in from each end, they cross, leave, and the channel stands at rest at the
+    lines' level, within one particle's volume per line (2 h dx / L = 5.3 mm).  Before,
+    an absorbing line made no particles and the level stayed at 1 m."""
+    L, dx, level = 20.0, 0.05, 1.05
+    body = (
+        f'[scene]\nname = "fill"\ndim = 1\nt_end = 15.0\n[terrain]\nextent = [[0.0, {L}]]\n'
+        f'expr = "0"\n[water]\nspacing = {dx}\n[[water.regions]]\nkind = "all"\nlevel = 1.0\n'
+        f"[[open]]\npoints = [[0.0]]\nlevel = {level}\n"
+        f"[[open]]\npoints = [[{L}]]\nlevel = {level}\n"
+    )
+    (tmp_path / "fill.toml").write_text(body)
+    sim = Simulation(resolve(str(tmp_path / "fill.toml")).scene)
+    while sim.t < 15.0:
+        sim.step(15.0)
+    lay = sim.layers["water"]
+    v_out, v_in = sim.open_volumes("water")
+    assert v_in > 0.9 * (level - 1.0) * L  # the 1 m^2 that had to come in
+    assert sim.volume("water") == pytest.approx(L + v_in - v_out, rel=1e-12)
+    assert abs(sim.volume("water") / L - level) <= 2 * level * dx / L
+    assert float(np.abs(lay.h - level).max()) <= 2 * level * dx / L
+    assert float(np.abs(lay.v).max()) <= 1e-3
+    made = lay.gid[lay.gid >= ABSORB_GID_BASE]
+    assert len(made) > 0 and len(np.unique(made)) == len(made)
+    assert set((made - ABSORB_GID_BASE) // ABSORB_GID_SPAN) == {0, 1}  # one point per line
+
+
+@pytest.mark.parametrize(
+    "points",
+    [
+        [[16.0, 4.0], [4.0, 16.0]],  # 45 deg to the lattice
+        [[10.0, 0.0], [10.0, 10.0]],  # along it
+        [[16.0, 3.0], [10.0, 10.0], [4.0, 16.0]],  # a corner
+    ],
+)
+def test_emitters_share_out_the_line(points):
+    """The first buffer row beyond an absorbing line, where inflow enters: each point
+    within one spacing of the line, its foot on it, and the lengths of line they stand
+    for add up to the line's, so that the discharge per unit width is h_b u_b whatever
+    the line's angle to the lattice (at 45 deg the row holds 0.71 points per spacing
+    of line, along the lattice one)."""
+    dx = 0.2
+    length = float(np.linalg.norm(np.diff(np.array(points), axis=0), axis=1).sum())
+    spec = OpenLine(points=tuple(map(tuple, points)), level=1.0)
+    ob = OpenBoundaries([spec], [], 2, ((0.0, 20.0), (0.0, 20.0)), lambda x: np.zeros(len(x)),
+                        G, dx, 1.3)  # fmt: skip
+    em = ob.emit
+    assert np.all((em.d > 0.0) & (em.d < dx))
+    assert np.allclose(em.x + em.d[:, None] * em.inward, em.foot, atol=1e-12)
+    assert em.share.sum() == pytest.approx(length, rel=1e-12)
+    assert np.allclose(em.spacing * em.share, dx * dx, rtol=1e-14)
+    if points[0][0] == points[1][0]:  # along the lattice: one point per spacing
+        assert len(em) == round(length / dx) and np.allclose(em.share, dx)
+    assert len(np.unique(em.gid0)) == len(em)
+
+
+@pytest.mark.slow
 def test_reflection_1d_wall_case():
     _, m, _ = simulate("reflection-1d", **{"params.end": "wall", "params.compare": False})
     assert m["reflection_coefficient"] >= 0.9
@@ -804,13 +879,17 @@ def _final_state(out):
 def test_water_leaves_through_an_open_line_on_the_edge_of_a_dem(tmp_path):
     """The particles crossing an open line that lies on the DEM's edge are past the grid
     in the middle of the step that removes them: they see the edge's elevation and
-    leave.  Before, the first one to cross ended the run (a particle left the terrain)."""
+    leave.  Before, the first one to cross ended the run (a particle left the terrain).
+    Water comes in through the upstream line, also on the grid's edge."""
     from parsph.run import run
 
     s = run(resolve(str(_edge_scene(tmp_path))), tmp_path / "run", progress=False)
     assert s["status"] == "completed", s["message"]
     state, t = _final_state(tmp_path / "run")
-    assert t == 0.5 and s["particles"]["water"] == len(state["water/gid"]) < 1200
+    gid = state["water/gid"]
+    assert t == 0.5 and s["particles"]["water"] == len(gid)
+    assert (gid < ABSORB_GID_BASE).sum() < 1200  # seeded particles left downstream
+    assert (gid >= ABSORB_GID_BASE).sum() > 0  # and water came in upstream
     assert s["metrics"]["mass_rel_change"]["water"] == 0.0  # the volume that left counted
 
 

@@ -164,6 +164,50 @@ def test_open_lines_crossing_a_cut_bitwise():
     _check_bitwise("reflection-2d", sets, cuts=cuts, imbalance=9e9)
 
 
+FILL_2D = """[scene]
+name = "fill"
+dim = 2
+t_end = 2.0
+[terrain]
+extent = [[0.0, 4.0], [0.0, 2.0]]
+expr = "0"
+[water]
+spacing = 0.2
+[[water.regions]]
+kind = "all"
+level = 1.0
+[[walls]]
+points = [[0.0, 0.0], [4.0, 0.0]]
+[[walls]]
+points = [[4.0, 2.0], [0.0, 2.0]]
+[[open]]
+points = [[0.0, 2.0], [0.0, 0.0]]
+level = 1.1
+[[open]]
+points = [[4.0, 0.0], [4.0, 2.0]]
+level = 1.1
+"""
+
+
+@pytest.mark.mpi(min_size=2)
+def test_inflow_through_open_lines_bitwise(tmp_path):
+    """2D, still water 1 m deep between two open lines whose level is 1.1 m: water comes
+    in through both.  The first cut lies 0.3 m from the left line, so that line's fits
+    see particles of two ranks and its new particles land on the rank that owns them;
+    every rank advances every line point's column alike."""
+    from mpi4py import MPI
+
+    n = MPI.COMM_WORLD.size
+    scene_file = tmp_path / "fill.toml"  # each rank its own copy, the same text
+    scene_file.write_text(FILL_2D)
+    cuts = [0.3] + list(np.linspace(1.0, 3.0, n - 1)[1:]) if n > 2 else [0.3]
+    got = _check_bitwise(str(scene_file), {}, cuts=cuts, imbalance=9e9)
+    gid = got["water.gid"]
+    from parsph.open_boundaries import ABSORB_GID_BASE
+
+    assert (gid >= ABSORB_GID_BASE).sum() >= 20  # made at the lines (a row of ten at each)
+
+
 @pytest.mark.mpi(min_size=2)
 def test_thacker_2d_bitwise_with_particles_crossing_the_cut():
     """2D water over a paraboloid, walls all round, strips along x cut through the basin."""

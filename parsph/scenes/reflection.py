@@ -7,7 +7,9 @@ ends open at level 1 m), by ``params.case``:
   half-width 3 m, centred at x = 15 m; u = 2 (sqrt(g h) - sqrt(g h0))) runs
   into the open right end.  A gauge at x = 30 m records the incident crest
   (before the crest reaches the end, t < 9.6 s) and then any reflected signal.
-  ``reflection_coefficient`` = max |eta - h0| after / max (eta - h0) before.
+  ``reflection_coefficient`` = max |eta - h0| after / max |eta - h0| before.
+  ``params.amplitude`` < 0 is a trough (u < 0): the water runs away from the
+  line while the trough leaves, so water comes in through it.
   A companion run of the same scene with a wall at the right end is stepped
   alongside (``wall_reflection_coefficient``), and ``reflection.png`` shows
   both gauge signals.
@@ -241,7 +243,11 @@ class _OpenScene(BuiltinScene):
     def budget_metrics(self, sim: Simulation, state: dict[str, Any]) -> tuple[dict, dict, dict]:
         """Volume budget metrics of every case: ``(metrics, references, budget)``."""
         bud = volume_budget(sim)
-        m = {"volume_budget_error_rel": bud["error_rel"], "volume_out": bud["volume_out"]}
+        m = {
+            "volume_budget_error_rel": bud["error_rel"],
+            "volume_out": bud["volume_out"],
+            "volume_in": bud["volume_in"],
+        }
         return m, {"volume_budget_error_rel": {"max": 1e-12}}, bud
 
     @staticmethod
@@ -330,7 +336,7 @@ class Reflection1D(_OpenScene):
     RANGES = {
         "spacing": ("> 0 m", positive),
         "h0": ("> 0 m (the still depth)", positive),
-        "amplitude": ("> 0 m (the incident crest)", positive),
+        "amplitude": ("!= 0 m (the incident crest; < 0: a trough)", lambda v: v != 0),
         "width": ("> 0 m", positive),
         "t_still": ("> 0 s", positive),
     }
@@ -453,13 +459,13 @@ class Reflection1D(_OpenScene):
 
 
 def _window_reflection(t, signal, t_split):
-    """(reflected / incident, incident, reflected): the largest signal before
-    ``t_split`` and the largest |signal| after it; NaN when a run ends before
+    """(reflected / incident, incident, reflected): the largest |signal| before
+    ``t_split`` and after it; NaN when a run ends before
     ``t_split`` (nothing reflected measured yet)."""
     before, after = signal[t < t_split], signal[t >= t_split]
     if not len(before) or not len(after):
         return math.nan, math.nan, math.nan
-    inc = float(np.nanmax(before))
+    inc = float(np.nanmax(np.abs(before)))
     refl = float(np.nanmax(np.abs(after)))
     return refl / inc, inc, refl
 
