@@ -128,7 +128,7 @@ def test_centre_line_set_on_a_scene_file_is_checked_before_the_run(tmp_path, cap
         ("bouchut-lake", "drag", "-1", ">= 0"),
         ("reflection-1d", "h0", "0", "> 0"),
         ("reflection-1d", "h0", "-1", "> 0"),
-        ("reflection-1d", "amplitude", "0", "> 0"),
+        ("reflection-1d", "amplitude", "0", "!= 0"),
         ("reflection-1d", "width", "0", "> 0"),
         ("reflection-1d", "spacing", "0", "> 0"),
         ("reflection-2d", "h0", "0", "> 0"),
