@@ -942,7 +942,8 @@ def test_mpi_open_line_on_the_edge_of_a_dem_gives_the_serial_run(tmp_path):
         run(resolve(str(root / "edge.toml")), root / "one", seam=SerialSeam(), progress=False)
         (a, ta), (b, tb) = _final_state(root / "mpi"), _final_state(root / "one")
         same = ta == tb and sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in b)
-        same = same and len(b["water/gid"]) < 1200
+        gid = b["water/gid"]  # seeded particles left downstream, water came in upstream
+        same = same and (gid < ABSORB_GID_BASE).sum() < 1200 and (gid >= ABSORB_GID_BASE).any()
     assert comm.bcast(same)
 
 
