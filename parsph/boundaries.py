@@ -64,29 +64,42 @@ def _near_kernel(x, p0, n, t, length, reach):
 
 
 @nb.njit(cache=True)
+def crossing_depth(xo, xn, p0, n, t, length):
+    """How far the move ``xo -> xn`` ends beyond a segment (``p0``, unit tangent ``t``,
+    fluid-side normal ``n``, ``length``) that it crossed outwards, from its fluid side
+    (d >= 0) to beyond it (d < 0) through a point on it (in 1D the segment is a point);
+    0 where it did not cross."""
+    dim = xn.shape[0]
+    d_old = 0.0
+    d_new = 0.0
+    for a in range(dim):
+        d_old += (xo[a] - p0[a]) * n[a]
+        d_new += (xn[a] - p0[a]) * n[a]
+    if not (d_old >= 0.0 and d_new < 0.0):
+        return 0.0
+    if dim == 2:
+        frac = d_old / (d_old - d_new)
+        s = 0.0
+        for a in range(dim):
+            s += (xo[a] + frac * (xn[a] - xo[a]) - p0[a]) * t[a]
+        if s < 0.0 or s > length:
+            return 0.0
+    return -d_new
+
+
+@nb.njit(cache=True)
 def _reflect_kernel(x_old, x, v, p0, n, t, length):
     """Specular reflection, in place, of the particles that crossed one segment."""
     dim = x.shape[1]
     for i in range(x.shape[0]):
-        d_old = 0.0
-        d_new = 0.0
-        for a in range(dim):
-            d_old += (x_old[i, a] - p0[a]) * n[a]
-            d_new += (x[i, a] - p0[a]) * n[a]
-        if not (d_old >= 0.0 and d_new < 0.0):
+        depth = crossing_depth(x_old[i], x[i], p0, n, t, length)
+        if depth == 0.0:
             continue
-        if dim == 2:
-            frac = d_old / (d_old - d_new)
-            s = 0.0
-            for a in range(dim):
-                s += (x_old[i, a] + frac * (x[i, a] - x_old[i, a]) - p0[a]) * t[a]
-            if s < 0.0 or s > length:
-                continue
         vn = 0.0
         for a in range(dim):
             vn += v[i, a] * n[a]
         for a in range(dim):
-            x[i, a] -= 2.0 * d_new * n[a]
+            x[i, a] += 2.0 * depth * n[a]
             v[i, a] -= 2.0 * vn * n[a]
 
 

@@ -141,7 +141,7 @@ from typing import TYPE_CHECKING
 import numba as nb
 import numpy as np
 
-from parsph.boundaries import GHOST_STRIDE
+from parsph.boundaries import GHOST_STRIDE, crossing_depth
 from parsph.kernels import SUPPORT, pair_length, w
 from parsph.neighbours import build_cells, neighbour_list
 
@@ -433,7 +433,8 @@ def crossed_out(
     length: np.ndarray,
 ) -> np.ndarray:
     """Which moves ``x_old -> x`` (2D) cross one of the segments outwards: from its fluid
-    side (d >= 0) to beyond it (d < 0), through a point on the segment.
+    side (d >= 0) to beyond it (d < 0), through a point on the segment (the walls' test,
+    :func:`parsph.boundaries.crossing_depth`).
 
     A particle can end a step just past the end of an open line that meets a wall,
     beyond both: it crossed the line on the line, and the wall's line beyond the wall's
@@ -443,15 +444,7 @@ def crossed_out(
     out = np.zeros(m, np.bool_)
     for i in range(m):
         for k in range(p0.shape[0]):
-            d0 = (x_old[i, 0] - p0[k, 0]) * n[k, 0] + (x_old[i, 1] - p0[k, 1]) * n[k, 1]
-            d1 = (x[i, 0] - p0[k, 0]) * n[k, 0] + (x[i, 1] - p0[k, 1]) * n[k, 1]
-            if not (d0 >= 0.0 and d1 < 0.0):
-                continue
-            f = d0 / (d0 - d1)
-            s = (x_old[i, 0] + f * (x[i, 0] - x_old[i, 0]) - p0[k, 0]) * t[k, 0] + (
-                x_old[i, 1] + f * (x[i, 1] - x_old[i, 1]) - p0[k, 1]
-            ) * t[k, 1]
-            if 0.0 <= s <= length[k]:
+            if crossing_depth(x_old[i], x[i], p0[k], n[k], t[k], length[k]) > 0.0:
                 out[i] = True
                 break
     return out
@@ -924,8 +917,9 @@ class OpenBoundaries:
         self.eta_b = np.full(n, np.nan)  # set by the open lines, if any
         self.v_b = np.full((n, self.dim), np.nan)
         if self.lines:
-            self._emitter_state(own, reach, t, seam)
-            g = self._lattice_ghosts(own, reach, t)
+            loc = self.net.locate(own["x"])  # once, for the emitters and the buffer
+            self._emitter_state(own, loc, reach, t, seam)
+            g = self._lattice_ghosts(own, loc, reach, t)
             if g is not None:
                 parts.append(g)
         for inf in self.inflows:
@@ -997,15 +991,15 @@ class OpenBoundaries:
         u_s = np.where(keep, u_o, u_s)
         return z_b + h_b, v_s + (u_s - u_b)[:, None] * inward, ok | (keep & ok_o)
 
-    def _lattice_ghosts(self, own: dict, reach: float, t: float):
+    def _lattice_ghosts(self, own: dict, loc: tuple, reach: float, t: float):
         """Buffer particles on the lattice beyond the open lines, carrying the boundary
         state of their foot points; the boundary state at the foot points of the
-        owned particles that see them (:attr:`active`, :attr:`eta_b`, :attr:`v_b`)."""
-        x = own["x"]
+        owned particles that see them (:attr:`active`, :attr:`eta_b`, :attr:`v_b`).
+        ``loc``: :meth:`OpenNetwork.locate` of the owned particles."""
         net = self.net
-        if len(x) == 0:
+        if len(own["x"]) == 0:
             return None
-        k, _, dist, foot, inward, out = net.locate(x)
+        k, _, dist, foot, inward, out = loc
         near = np.nonzero(dist < 3.0 * reach)[0]
         if len(near) == 0:
             return None  # no star state to fit, no particle that sees a buffer
@@ -1050,17 +1044,19 @@ class OpenBoundaries:
         g["l"] = np.full(m, l_buf)
         return g
 
-    def _emitter_state(self, own: dict, reach: float, t: float, seam: Seam | None) -> None:
+    def _emitter_state(
+        self, own: dict, loc: tuple, reach: float, t: float, seam: Seam | None
+    ) -> None:
         """Boundary state at the emitters' foot points at ``t`` (once per time), from the
-        rank that owns the point just inside the line (collective under a ``seam``)."""
+        rank that owns the point just inside the line (collective under a ``seam``).
+        ``loc``: :meth:`OpenNetwork.locate` of the owned particles."""
         em = self.emit
         if em is None or em.state_t == t:
             return
         m, dim = len(em), self.dim
         row = np.full((m, 2 + dim), np.nan)  # eta_b, v_b, ok
-        x = own["x"]
-        if len(x):
-            dist = self.net.locate(x)[2]
+        if len(own["x"]):
+            dist = loc[2]
             near = np.nonzero(dist < 3.0 * reach)[0]
             if len(near):
                 src = {key: own[key][near] for key in ("x", "gid", "l", "eta", "v", "V", "h")}
