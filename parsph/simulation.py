@@ -421,7 +421,7 @@ class Simulation:
     def sources(
         self, name: str, x: np.ndarray, v: np.ndarray, h: np.ndarray,
         width: float | None = None, reach: float | None = None,
-        open_ghosts: bool = False, under: Work | None = None,
+        open_ghosts: bool = False, under: np.ndarray | None = None,
     ) -> Work:  # fmt: skip
         """Owned particles of layer ``name``, remote ghosts within ``width`` (default: the
         layer's reach) of this rank's region, and the boundary ghosts of both, binned.
@@ -429,8 +429,8 @@ class Simulation:
         ``reach``: :meth:`reach` of these depths, if known.  With ``open_ghosts``, the
         layer's buffers across open lines and the water's inflow buffers
         (:mod:`parsph.open_boundaries`; their surface is prescribed in
-        ``fixed``/``eta_fixed``; ``under`` is the soil's :class:`Work`, part of the
-        water's bed).  Wall images of everything come last.
+        ``fixed``/``eta_fixed``; ``under`` is the soil's depth at the owned particles,
+        part of the water's bed).  Wall images of everything come last.
         """
         lay = self.layers[name]
         l = self.smoothing_length(lay.V, h)
@@ -448,7 +448,7 @@ class Simulation:
         if open_ is not None:
             bed = self.elevation_past_edge(x)
             if under is not None:
-                bed = bed + self.soil_depth_at(x, under)
+                bed = bed + under
             allf["eta"] = halo.extend(bed + h)
             allf["fixed"] = np.zeros(n_local, bool)
             allf["mirror"] = np.ones(n_local, bool)  # buffers get False: they copy no particle
@@ -530,12 +530,13 @@ class Simulation:
         reach = {name: self.reach(name, state[name][2]) for name in self.layers}
         width = sum(reach.values())
         wk = {}
+        under = None  # the soil's depth at the owned water particles, part of their bed
         if self.soil is not None:  # the soil first: it is part of the water's bed
             wk["soil"] = self.sources("soil", *state["soil"], width, reach["soil"], True)
+            if self.water is not None:
+                under = self.soil_depth_at(state["water"][0], wk["soil"])
         if self.water is not None:
-            wk["water"] = self.sources(
-                "water", *state["water"], width, reach["water"], True, wk.get("soil")
-            )
+            wk["water"] = self.sources("water", *state["water"], width, reach["water"], True, under)
         for name in self.layers:
             self._neighbours(name, wk[name])
         out = {}
@@ -543,7 +544,7 @@ class Simulation:
         ww, ws = wk.get("water"), wk.get("soil")
         if ww is not None:
             n = ww.n_owned
-            bed_extra = ww.spread(self.soil_depth_at(ww.x[:n], ws)) if ws is not None else 0.0
+            bed_extra = ww.spread(under) if ws is not None else 0.0
             ww.eta = self.own_elevation(ww) + ww.h + bed_extra
             self._open_eta(ww)
             h_other = bed_extra[:n] if ws is not None else 0.0
@@ -577,17 +578,18 @@ class Simulation:
             ws.eta = z + ws.h + self.r * hw
             self._submerged = hw[:n] > self.num.depth_floor
 
-            def soil_base(p):
+            def soil_base(p, surface=None):
                 zp = self.elevation_clamped(p)
                 if ww is None:
                     return zp
-                e, cover_p = self.water_surface_at(p, ww)
+                e, cover_p = self.water_surface_at(p, ww) if surface is None else surface
                 return zp + self.r * cover_p * np.maximum(e - zp, 0.0)
 
             gz = self.bed_gradient(ws.x[:n])
             k2 = _cos2(gz)
             bed = (gz, self.bed_hessian(ws.x[:n]) if self.curvature else None)
-            h_eff = ws.eta[:n] - soil_base(ws.x[:n])
+            # the water's surface at the owned particles is the one their load came from
+            h_eff = ws.eta[:n] - soil_base(ws.x[:n], (eta_w, cover) if ww is not None else None)
             load = self.r * hw if ww is not None else None
             a, dlnh = self._layer_rates("soil", ws, soil_base, h_eff, k2, load, bed)
             out["soil"] = [a, dlnh]
