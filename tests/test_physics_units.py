@@ -70,6 +70,28 @@ def test_wall_reflects_crossing_particle_1d():
     assert x[0, 0] == pytest.approx(0.98) and v[0, 0] == -3.0
 
 
+def test_crossing_depth_counts_only_outward_moves_through_the_segment():
+    """The walls' reflection and the open lines' removal share one test: how far a move
+    ends beyond a segment it crossed outwards through a point on it, else 0."""
+    from parsph.boundaries import crossing_depth
+
+    p0, t, n = np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0])  # y = 0, 0..2
+
+    def depth(a, b):
+        return crossing_depth(np.array(a), np.array(b), p0, n, t, 2.0)
+
+    assert depth([0.5, 0.1], [0.7, -0.3]) == pytest.approx(0.3)  # out through the segment
+    assert depth([0.5, -0.1], [0.7, 0.3]) == 0.0  # inwards
+    assert depth([0.5, 0.3], [0.7, 0.1]) == 0.0  # stays on the fluid side
+    assert depth([2.5, 0.1], [2.7, -0.3]) == 0.0  # beyond the segment's end
+    assert depth([1.89, 0.1], [2.29, -0.3]) == pytest.approx(0.3)  # at x = 1.99, ends beyond
+    assert depth([0.5, 0.0], [0.5, -1e-3]) == pytest.approx(1e-3)  # from on the line
+    # 1D: a point, the fluid on its left (n = -1), no tangent
+    assert crossing_depth(
+        np.array([0.99]), np.array([1.02]), np.array([1.0]), -np.ones(1), np.zeros(1), 0.0
+    ) == pytest.approx(0.02)
+
+
 def test_a_particle_alone_spreads_to_at_most_the_cap():
     """An isolated particle relaxes to its own summation depth, so it spreads (its
     smoothing length l grows) until it meets neighbours; alone for good (one water
