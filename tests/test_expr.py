@@ -155,3 +155,28 @@ def test_variables_restricted():
 def test_non_string_rejected():
     with pytest.raises(ExprError):
         compile_expr(3.0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "max(-x, -1.5, -1.5 + (x - 2)*0.8)",
+        "min(x, y, 0.5) - clip(x*y, -1, 1) + where(x > y, x, -y)",
+        "sqrt(abs(x)) * exp(-x**2) / (1 + y**2) + log(abs(y) + 1e-3)",
+        "(x % 0.7) + floor(y) + 2**x + x**y",
+        "atan2(y, x) + hypot(x, y) + tanh(x) + arctan(y) + sin(x)*cos(y) + tan(0.1*x)",
+        "(0 <= x < 1) * (-x) + (x >= y) - (y <= 0 <= x)",
+        "-(-x) + 3 - pi*e",
+    ],
+)
+def test_the_value_and_the_gradient_share_their_value_to_the_bit(text):
+    """An expression is bound once into two closures (``Expr._value``, ``Expr._grad``):
+    the value's, and the value's with its derivatives.  The two run the same numpy
+    operations for the value, so they agree to the bit, NaN, inf and -0.0 included."""
+    f = compile_expr(text)
+    x = np.array([-2.0, -0.5, -0.0, 0.0, 0.3, 1.0, 2.5, np.nan, np.inf, -np.inf])
+    y = np.array([1.0, -0.0, 0.5, -1.0, 0.3, 0.0, -2.0, 1.0, 0.5, np.nan])
+    env = {"x": x, "y": y, "t": 0.0}
+    with np.errstate(all="ignore"):
+        value = np.broadcast_to(f._grad(env)[0], x.shape)
+    np.testing.assert_array_equal(f(x, y).view(np.int64), np.asarray(value).view(np.int64))
