@@ -161,6 +161,7 @@ def test_non_string_rejected():
     "text",
     [
         "max(-x, -1.5, -1.5 + (x - 2)*0.8)",
+        "max(0.5, sqrt(x), -0.0*y) + min(0.5, log(y), 0.0*x)",  # NaN after a number
         "min(x, y, 0.5) - clip(x*y, -1, 1) + where(x > y, x, -y)",
         "sqrt(abs(x)) * exp(-x**2) / (1 + y**2) + log(abs(y) + 1e-3)",
         "(x % 0.7) + floor(y) + 2**x + x**y",
