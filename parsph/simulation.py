@@ -50,6 +50,7 @@ SPREAD_CAP = 4.0  # an isolated particle spreads to at most this many seeding sm
 NO_LOAD = np.empty(0)  # water_rates: no second field to differentiate
 BASE_STEP = 1e-3  # the base's slope for water.sparse_fill: central difference over this x spacing
 LOAD_RAMP = 0.5  # the water's load on the soil fades where its Shepard sum falls below this
+BED_MEMO = 3  # bed gradients kept for the position sets last asked for (bed_gradient)
 
 
 def _vhv(hess: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -212,6 +213,7 @@ class Simulation:
         self._dt_local = math.inf
         self._pending = None  # first error noted on this rank, raised collectively
         self._derived = {}  # values of the current state, see _reuse
+        self._bed_memo: list[tuple[np.ndarray, np.ndarray]] = []  # see bed_gradient
         self.operators = self._assemble()
 
     def _check_wall_sides(self) -> None:
@@ -358,6 +360,21 @@ class Simulation:
         :meth:`bed_vhv` its curvature, so a kink of the terrain is a bend of radius
         about s that slope, curvature and energy see alike.
         """
+        # a step asks for it at the same positions two or three times (the friction,
+        # the rates and follow_bed at the half and the full step): the last
+        # BED_MEMO position sets are kept, compared to the bit
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        key = x.tobytes()
+        for i, (kx, grad) in enumerate(self._bed_memo):
+            if kx.shape == x.shape and kx.tobytes() == key:
+                self._bed_memo.insert(0, self._bed_memo.pop(i))
+                return grad.copy()
+        grad = self._bed_gradient(x)
+        self._bed_memo.insert(0, (x.copy(), grad.copy()))
+        del self._bed_memo[BED_MEMO:]
+        return grad
+
+    def _bed_gradient(self, x: np.ndarray) -> np.ndarray:
         n = len(x)
         if not self.curvature:
             return np.asarray(self.terrain.gradient(self._clamp(x))).reshape(n, self.dim)
