@@ -404,7 +404,7 @@ def _compile_value(node: _Node) -> Callable[[dict], np.ndarray | float]:
     """``node`` as a function of the variables that returns its value: the operations
     of :func:`_compile` with ``wrt = ()``, in the same order (the same bits), without
     the derivatives' tuples (``lituya``'s terrain of three pieces on 700 points: 95 us
-    a call when the tree was walked at each call, 31 us now)."""
+    a call when the tree was walked at each call, 39 us now)."""
     if isinstance(node, _Const):
         c = node.value
         return lambda env: c
