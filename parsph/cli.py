@@ -243,6 +243,8 @@ def _run(args) -> int:
         if args.command == "restart":
             restart = load_checkpoint(args.checkpoint, seam)
             if restart is None:
+                if not Path(args.checkpoint).exists():
+                    raise CheckpointError(f"{args.checkpoint} does not exist")
                 raise CheckpointError(f"no checkpoint in {args.checkpoint}")
             resolved = resolve_checkpoint(restart, args.until)
             out = args.out or run_folder(restart.path)
@@ -280,7 +282,13 @@ def _run(args) -> int:
                     resolved = resolve_checkpoint(restart, resolved.scene.t_end, "scene.t_end")
                 else:
                     again = args.overwrite or _same_scene(out, resolved.scene, resolved.base_dir)
-                    remove = _check_fresh_folder(out, again, "and no checkpoint")
+                    why = "and no checkpoint to resume"
+                    differ = None
+                    if not again:
+                        differ = _recorded_differences(out, resolved.scene, resolved.base_dir)
+                    if differ:
+                        why = f"of a different scene (they differ in {', '.join(differ)}) {why}"
+                    remove = _check_fresh_folder(out, again, why, resume_hint=False)
                     if seam.is_root:
                         print(f"parsph: no checkpoint in {out}, starting at t = 0", file=sys.stderr)
         for folder in (out, *out.parents):  # the first that exists must be a folder

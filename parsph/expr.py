@@ -166,7 +166,7 @@ class _Builder:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise self.fail(node, "constant")
         try:
-            return _Const(float(v))
+            return _Const(np.float64(v))
         except OverflowError:
             raise self.fail(node, "too large constant") from None
 
@@ -174,7 +174,7 @@ class _Builder:
         if node.id in self.variables:
             return _Var(node.id)
         if node.id in CONSTANTS:
-            return _Const(CONSTANTS[node.id])
+            return _Const(np.float64(CONSTANTS[node.id]))
         allowed = ", ".join([*self.variables, *CONSTANTS])
         raise ExprError(
             f"unknown name '{node.id}' in expression {self.text!r} (allowed names: {allowed})"
@@ -536,7 +536,9 @@ class Expr:
 
     def _env(self, x, y, t) -> tuple[dict, tuple[int, ...]]:
         x = np.asarray(x, dtype=np.float64)
-        env = {"x": x, "t": float(t) if np.ndim(t) == 0 else np.asarray(t, dtype=np.float64)}
+        # numpy scalars, as the constants: 1/0 gives inf (an error the caller reports)
+        # where a Python float would raise ZeroDivisionError
+        env = {"x": x, "t": np.float64(t) if np.ndim(t) == 0 else np.asarray(t, dtype=np.float64)}
         shape = x.shape
         if y is not None:
             env["y"] = np.asarray(y, dtype=np.float64)

@@ -68,7 +68,8 @@ class Progress:
             return "0.0"
         if not t > t0 or not now > w0:
             return "?"
-        return f"{(now - w0) * (self.t_end - t) / (t - t0):.1f}"
+        left = (now - w0) * (self.t_end - t) / (t - t0)
+        return f"{left:.1f}" if left < 1e7 else f"{left:.3g}"  # not 30 digits: 1.42e+32
 
     def note(self, text: str) -> None:
         """A line of its own (e.g. a checkpoint written), between progress updates."""

@@ -17,12 +17,22 @@ from typing import Any
 
 
 class SceneError(ValueError):
-    """Invalid scene input.  ``field`` names the offending key (dotted path)."""
+    """Invalid scene input.  ``field`` names the offending key (dotted path), or a
+    command-line option (``--out``), or the scene file itself (``SCENE``, ``<file>``,
+    ``<toml>``: the message then names it)."""
 
     def __init__(self, field: str, problem: str):
         self.field = field
         self.problem = problem
-        super().__init__(f"scene field '{field}': {problem}")
+        if field.startswith("--"):
+            where = f"option '{field}': "
+        elif field in ("SCENE", "<file>", "<toml>"):
+            where = ""
+        elif field == "checkpoint":
+            where = "checkpoint: "
+        else:
+            where = f"scene field '{field}': "
+        super().__init__(where + problem)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ File layout
     name = "my-lake"        # required; the default output folder runs/<name>: no
                             #   path separator, not "." or ".."
     dim = 1                 # required, 1 or 2
-    t_end = 20.0            # required, > 0
+    t_end = 20.0            # required, > 0, at most 1e12 steps of numerics.dt_max
 
     [terrain]               # required
     extent = [[0.0, 25.0]]  # 1D; 2D: [[x0, x1], [y0, y1]] (optional with a DEM:
@@ -1427,6 +1427,14 @@ def scene_from_dict(
     finest = min(layer.spacing for layer in (water, soil) if layer is not None)
     _check_boundaries(walls, open_lines, inflow, dim, finest)
     numerics = _parse_numerics(d).for_dim(dim)
+    if t_end / numerics.dt_max > MAX_STEPS:
+        # no step is longer than dt_max: a run this long could never end
+        raise SceneError(
+            "scene.t_end",
+            f"{t_end:g} s needs at least t_end / numerics.dt_max = "
+            f"{t_end / numerics.dt_max:.3g} steps (dt_max = {numerics.dt_max:g} s), more "
+            f"than {MAX_STEPS:.0e}",
+        )
     if bed is not None:
         for layer, lname in ((water, "water"), (soil, "soil")):
             _check_layer_values(layer, lname, bed, terrain.extent, check_files, t_end, numerics)

@@ -170,6 +170,13 @@ def test_restart_until_must_be_a_finite_time(tmp_path, capsys):
         assert "argument --until: must be a finite time > 0" in capsys.readouterr().err
 
 
+def test_restart_from_a_missing_path_says_it_does_not_exist(tmp_path, capsys):
+    assert main(["restart", str(tmp_path / "ckpt_00000010.h5")]) == 2
+    assert "ckpt_00000010.h5 does not exist" in capsys.readouterr().err
+    assert main(["restart", str(tmp_path)]) == 2  # a folder without one
+    assert f"no checkpoint in {tmp_path}" in capsys.readouterr().err
+
+
 def test_restart_until_is_checked_as_a_new_end_time(tmp_path, capsys):
     """``restart --until`` gets the checks of ``--set scene.t_end``: a new end time that
     would write more than 1e5 snapshots is refused, before anything is written."""
@@ -188,8 +195,21 @@ def test_out_that_is_a_file_is_an_error(tmp_path, capsys):
     afile.write_text("mine")
     for out in (afile, afile / "sub"):
         assert main(["run", "dam-break-dry", "--out", str(out), "--quiet"]) == 2
-        assert f"{afile} exists and is not a folder" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert f"parsph: error: option '--out': {afile} exists and is not a folder" in err
     assert afile.read_text() == "mine"
+
+
+def test_errors_of_the_scene_file_itself_are_not_called_scene_fields(tmp_path, capsys):
+    (tmp_path / "bad.toml").write_text("[scene\n")
+    for scene, said in (
+        (tmp_path / "nofile.toml", "error: scene file '"),
+        (tmp_path / "bad.toml", "error: invalid TOML"),
+        (tmp_path, "error: cannot read scene file"),
+    ):
+        assert main(["run", str(scene), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert said in err and "scene field" not in err, err
 
 
 def test_out_that_cannot_be_created_is_an_error(capsys):
@@ -376,7 +396,9 @@ def test_resume_without_a_checkpoint_starts_this_run_again(tmp_path, capsys):
     (out / "summary.json").unlink()  # as if killed before its end
     (out / "snapshots" / "snap_00006.h5").rename(out / "snapshots" / "snap_00099.h5")
     assert main([*base, "--resume", "--set", "params.h_left=2"]) == 2
-    assert "holds an earlier run" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "holds an earlier run" in err and "differ in params.h_left" in err
+    assert "--resume continues" not in err  # it was given: the message named it as the way out
     assert main([*base, "--resume"]) == 0
     assert "no checkpoint in" in capsys.readouterr().err
     assert not (out / "snapshots" / "snap_00099.h5").exists()

@@ -27,6 +27,18 @@ def test_operators_and_constants():
     np.testing.assert_allclose(compile_expr("2*t")(x, t=1.5), [3.0, 3.0])
 
 
+@pytest.mark.parametrize("text", ["1/0", "0/0", "1/t", "log(0)*x", "x/(2 - 2)", "0**-1", "1 % 0"])
+def test_a_division_by_zero_of_constants_is_not_finite_not_an_exception(text):
+    """As over arrays: the constants (and a scalar t) are numpy scalars, so ``1/0`` is
+    inf, which the scene checks report by field, and not a ZeroDivisionError (which
+    came out as a traceback)."""
+    f = compile_expr(text)
+    x = np.array([0.0, 1.0])
+    assert not np.isfinite(f(x, t=0.0)).all()
+    dx, _ = f.gradient(x, t=0.0)
+    assert dx.shape == x.shape
+
+
 def test_comparisons_give_floats():
     x = np.array([0.0, 1.0, 2.0])
     np.testing.assert_array_equal(compile_expr("x < 1")(x), [1, 0, 0])

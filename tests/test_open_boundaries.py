@@ -593,6 +593,15 @@ def test_supercritical_bore_leaves():
     assert m["volume_budget_error_rel"] <= 1e-12
 
 
+def test_a_bore_run_shortened_before_the_front_arrives_reports_nan():
+    """The metrics of a run that ends before the bore reaches the gauges are NaN
+    (they raised on an empty array after the whole run, and no summary was written)."""
+    for t_end in (0.2, 1.0):  # at 1 s a round-off rise (1e-15 m) passed for the front
+        _, m, _ = simulate("reflection-1d", **{"params.case": "bore", "scene.t_end": str(t_end)})
+        assert math.isnan(m["reflection_coefficient"])
+        assert math.isnan(m["deviation_G1"]) and math.isnan(m["deviation_G2"])
+
+
 @pytest.mark.slow
 def test_still_water_1d_open_ends():
     _, m, _ = simulate("reflection-1d", **{"params.case": "still"})

@@ -33,6 +33,11 @@ def test_eta_after_a_restart_counts_only_this_run(monkeypatch):
     assert lines[1].endswith("eta=3.0 s") and lines[2].endswith("eta=0.0 s")
 
 
+def test_a_huge_eta_is_written_in_three_digits(monkeypatch):
+    lines = _lines(monkeypatch, [(1.0, 1.0), (2.0, 2.0)], t_end=1e9)
+    assert lines[1].endswith("eta=1e+09 s")
+
+
 def test_disabled_progress_writes_nothing():
     out = io.StringIO()
     bar = Progress(1.0, enabled=False, stream=out, log_every=0.0)

@@ -96,6 +96,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from parsph.exact import stoker_state
 from parsph.scenes import BuiltinScene, check_ranges, positive
 
 if TYPE_CHECKING:
@@ -440,12 +441,19 @@ class Reflection1D(_OpenScene):
             if eta_c is not None:
                 height = float(np.nanmax(eta_c[:, 0]) - 0.1 * p["h0"])
                 # after the front has passed each gauge (0.5 s after the reference reaches
-                # half the bore height there): the flow behind it must not feel the line
-                dev = np.zeros(eta.shape[1])
+                # half the bore height there): the flow behind it must not feel the line;
+                # NaN at a gauge the front has not passed 0.5 s before the run's end (a
+                # shortened run), and at both before half Stoker's jump reached the first
+                h_m = stoker_state(p["h0"], 0.1 * p["h0"], G)[0]
+                arrived = height >= 0.5 * (h_m - 0.1 * p["h0"])
+                dev = np.full(eta.shape[1], math.nan)
                 for k in range(eta.shape[1]):
-                    t_front = t[np.argmax(eta_c[:, k] > 0.1 * p["h0"] + 0.5 * height)]
-                    late = t >= t_front + 0.5
-                    dev[k] = np.nanmax(np.abs(eta[late, k] - eta_c[late, k]))
+                    passed = eta_c[:, k] > 0.1 * p["h0"] + 0.5 * height
+                    if not (arrived and passed.any()):
+                        continue
+                    late = t >= t[np.argmax(passed)] + 0.5
+                    if late.any():
+                        dev[k] = np.nanmax(np.abs(eta[late, k] - eta_c[late, k]))
                 m.update(
                     reflection_coefficient=float(dev.max() / height),
                     deviation_G1=float(dev[0]),
