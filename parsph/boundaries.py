@@ -143,22 +143,40 @@ class Walls:
         """
         if self.dim != 2 or len(x) == 0:
             return []
-        x = np.asarray(x, float).reshape(-1, 2)
+        fluid, behind = self.sides(x, reach)
+        return [int(k) for k in np.flatnonzero((behind >= 0) & ~fluid)]
+
+    def sides(self, x: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per wall: whether points of ``x`` (n, dim) lie within ``reach`` of it on its
+        fluid side, and the index in ``x`` of one within ``reach`` behind it (-1: none).
+
+        Within reach of a segment: the point's foot falls on the segment (in 2D) and it
+        is closer than ``reach`` to it; on the segment's line, to 1e-9 of ``reach`` (a
+        lattice point on a 45 deg line, off it by round-off), it is on neither side.
+        """
+        x = np.asarray(x, float).reshape(-1, self.dim)
+        fluid = np.zeros(max(self.wall_of, default=-1) + 1, bool)
+        behind = np.full(len(fluid), -1, np.int64)
+        if len(x) == 0:
+            return fluid, behind
         order = np.argsort(x[:, 0], kind="stable")
         xs = x[order, 0]
-        fluid = np.zeros(max(self.wall_of, default=-1) + 1, bool)
-        other = np.zeros_like(fluid)
         for k, seg in zip(self.wall_of, self.segments):
             end = seg.p0 + seg.length * seg.t
             lo, hi = min(seg.p0[0], end[0]) - reach, max(seg.p0[0], end[0]) + reach
             near = order[np.searchsorted(xs, lo) : np.searchsorted(xs, hi, side="right")]
             e = x[near] - seg.p0
-            s = e @ seg.t
-            d = (e @ seg.n)[(s >= 0.0) & (s <= seg.length)]
-            d = d[np.abs(d) < reach]
+            d = e @ seg.n
+            keep = np.abs(d) < reach
+            if self.dim == 2:
+                s = e @ seg.t
+                keep &= (s >= 0.0) & (s <= seg.length)
+            near, d = near[keep], d[keep]
             fluid[k] |= bool(np.any(d > 0.0))
-            other[k] |= bool(np.any(d < 0.0))
-        return [int(k) for k in np.flatnonzero(other & ~fluid)]
+            back = d < -1e-9 * reach
+            if behind[k] < 0 and np.any(back):
+                behind[k] = int(near[np.argmax(back)])
+        return fluid, behind
 
     def __len__(self) -> int:
         return len(self.segments)

@@ -1113,19 +1113,25 @@ class OpenBoundaries:
                 if h_s > self.depth_floor:
                     u_s = float(row[0, 1:-1] @ n_in[0])
                     r_star = u_s - 2.0 * math.sqrt(g * h_s)  # outgoing invariant u - 2c
+        inf.h_in, inf.u_in = self._prescribed_state(h_set, q_set, r_star)
+        inf.state_t = t
+
+    def _prescribed_state(self, h_set: float, q_set: float, r_star: float) -> tuple:
+        """(h, u >= 0) at an inflow from its hydrograph's depth and discharge (NaN where
+        the series leaves one free) and the interior's outgoing invariant ``r_star``
+        (NaN: no interior, as in an empty channel)."""
         if not math.isnan(h_set) and not math.isnan(q_set):
             h, u = h_set, q_set / max(h_set, self.depth_floor)
         elif not math.isnan(h_set):
-            c = math.sqrt(g * h_set)
+            c = math.sqrt(self.g * h_set)
             u = r_star + 2.0 * c if not math.isnan(r_star) else c
             h = h_set
         elif q_set > 0.0:
-            h = _depth_from_invariant(q_set, r_star, g)
+            h = _depth_from_invariant(q_set, r_star, self.g)
             u = q_set / h
         else:  # no discharge (a hydrograph at 0, or a ramp from 0): nothing flows in
             h, u = 0.0, 0.0
-        inf.h_in, inf.u_in = h, max(u, 0.0)
-        inf.state_t = t
+        return h, max(u, 0.0)
 
     def _buffer(self, inf: InflowLine, own: dict, reach: float):
         rows = inf.rows_range(reach)
@@ -1155,15 +1161,28 @@ class OpenBoundaries:
         return out
 
     # -------------------------------------------------------------- after a step
-    def time_scale(self) -> float:
-        """Smallest l / (c + |u|) of the inflow buffers (for the CFL step), inf if none."""
+    def time_scale(self, horizon: float = 0.0) -> float:
+        """Smallest l / (c + |u|) of the inflow buffers (for the CFL step), inf if none.
+
+        An inflow through which nothing flows yet takes that of its hydrograph
+        ``horizon`` s later (the longest step, ``numerics.dt_max``), with no interior:
+        a hydrograph rising from 0 into an empty channel made the first step dt_max
+        long (nothing flowing at its start), and the volume of that rise never came
+        in (0.174 of the 0.275 m^2 of a 1D ramp from 0 to 0.2 m^2/s in 1 s).
+        """
         ts = math.inf
         for inf in self.inflows:
             if math.isnan(inf.state_t):  # before the first evaluation (t = 0): no interior yet
                 self._inflow_state(inf, {"x": np.zeros((0, self.dim))}, 0.0, 0.0)
-            if inf.h_in > 0.0:
-                c = math.sqrt(self.g * inf.h_in)
-                ts = min(ts, inf.l_factor * inf.dx / (c + inf.u_in))
+            h, u = inf.h_in, inf.u_in
+            if not h > 0.0 and horizon > 0.0:
+                t = inf.state_t + horizon
+                h, u = self._prescribed_state(
+                    series_value(inf.depth, t), series_value(inf.discharge, t), math.nan
+                )
+            if h > 0.0:
+                c = math.sqrt(self.g * h)
+                ts = min(ts, inf.l_factor * inf.dx / (c + u))
         return ts
 
     def leaving(self, x: np.ndarray, x_old: np.ndarray | None = None) -> np.ndarray:

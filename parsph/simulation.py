@@ -231,6 +231,31 @@ class Simulation:
                 "a 2D wall holds the fluid on its left (its points run counter-clockwise "
                 "around the fluid): reverse the order of its points",
             )
+        # particles on both sides of a wall or an open line: the side behind it is not
+        # the fluid's, and what is seeded there acts on the fluid through it (water on
+        # both sides of a dam moved, still, at 0.7 m/s) or is not removed
+        side = "1D: the side away from the extent's middle" if self.dim == 1 else "its right"
+        for kind, lines in (("walls", self.scene.walls), ("open", self.scene.open)):
+            b = self.walls if kind == "walls" else Walls(lines, self.dim, self.extent)
+            fluid, behind = b.sides(x, reach)
+            both = np.flatnonzero(fluid & (behind >= 0))
+            if len(both):
+                k = int(both[0])
+                at = ", ".join(f"{c:g}" for c in x[behind[k]])
+                if kind == "walls":
+                    what = (
+                        "a wall holds the fluid on one side (what is behind it acts on the "
+                        "fluid through it; water on both sides of a thin wall, a dam, is "
+                        "not supported)"
+                    )
+                else:
+                    what = "an open line lets out and absorbs on its fluid side only"
+                raise SceneError(
+                    f"{kind}[{k}].points",
+                    f"particles are seeded within {reach:g} m of this line on both sides "
+                    f"(one behind it at ({at}); behind: {side}), but {what}: limit the "
+                    "regions to its fluid side",
+                )
 
     def _distribute(self) -> None:
         """Keep this rank's share of the particles every rank holds (strips; no-op serial)."""
@@ -574,7 +599,7 @@ class Simulation:
             out["water"] = [a, dlnh]
             dt_local = min(dt_local, self._cfl_local(ww, ww.h[:n] + h_other))
             if "water" in self.open:  # inflow buffers enter at their own speed
-                dt_local = min(dt_local, self.open["water"].time_scale())
+                dt_local = min(dt_local, self.open["water"].time_scale(self.num.dt_max))
         if ws is not None:
             n = ws.n_owned
             z = self.own_elevation(ws)
@@ -910,7 +935,10 @@ class Simulation:
                 "speed is not finite",
                 {"term": "dt"},
             )
-        if self.dt_cfl_first is None:
+        if self.dt_cfl_first is None and math.isfinite(dt_cfl):
+            # the reference of the collapse check is the first finite CFL step: before
+            # an inflow has made a particle (a hydrograph from 0 into an empty channel)
+            # the step is dt_max, and against inf every later step was a collapse
             self.dt_cfl_first = dt_cfl
         dt = min(dt_cfl, self.num.dt_max)
         if t_stop is not None and self.t + dt > t_stop:

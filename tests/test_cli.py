@@ -297,15 +297,13 @@ def test_water_running_off_a_dem_ends_the_run_as_failed(tmp_path, capsys):
 
 
 def _basin(folder, reverse: bool):
-    """A 2 m x 1 m basin of still water, its wall counter-clockwise (or reversed), with
-    a baffle across it (water on both sides)."""
+    """A 2 m x 1 m basin of still water, its wall counter-clockwise (or reversed)."""
     pts = [[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0], [0.0, 0.0]]
     scene = folder / "basin.toml"
     scene.write_text(
         '[scene]\nname = "basin"\ndim = 2\nt_end = 0.01\n'
         '[terrain]\nextent = [[0.0, 2.0], [0.0, 1.0]]\nexpr = "0"\n'
         '[water]\nspacing = 0.1\n[[water.regions]]\nkind = "all"\ndepth = 0.1\n'
-        "[[walls]]\npoints = [[0.5, 0.0], [0.5, 1.0]]\n"
         f"[[walls]]\npoints = {pts[::-1] if reverse else pts}\n"
     )
     return scene
@@ -324,7 +322,39 @@ def test_a_reversed_wall_is_refused_before_the_run_starts(tmp_path, capsys, reve
         return
     assert code == 2 and not (tmp_path / "new").exists()
     err = capsys.readouterr().err
-    assert "'walls[1].points'" in err and "reverse the order of its points" in err
+    assert "'walls[0].points'" in err and "reverse the order of its points" in err
+
+
+def test_water_on_both_sides_of_a_wall_or_an_open_line_is_refused(tmp_path, capsys):
+    """A wall acts on its fluid side only: water seeded behind it too (a dam between a
+    reservoir and its tailwater, drawn as two walls on one line) moved, at rest, at up to
+    0.7 m/s, and water outside a walled box crossed into it; water seeded beyond an open
+    line was not all removed and drifted off the terrain.  Each is refused, naming the
+    line and a particle behind it."""
+    box = [[0.0, 0.0], [5.0, 0.0], [5.0, 2.0], [0.0, 2.0], [0.0, 0.0]]
+    head = (
+        '[scene]\nname = "dam"\ndim = 2\nt_end = 0.01\n'
+        '[terrain]\nextent = [[0.0, 10.0], [0.0, 2.0]]\nexpr = "0"\n[water]\nspacing = 0.1\n'
+    )
+    up = '[[water.regions]]\nkind = "box"\nlo = [0.0, 0.0]\nhi = [5.0, 2.0]\ndepth = 1.0\n'
+    down = '[[water.regions]]\nkind = "box"\nlo = [5.0, 0.0]\nhi = [10.0, 2.0]\ndepth = 0.2\n'
+    two = up + down
+    dam = [[5.0, 2.0], [5.0, 0.0], [10.0, 0.0], [10.0, 2.0], [5.0, 2.0]]
+    cases = {
+        "dam": two + f"[[walls]]\npoints = {box}\n[[walls]]\npoints = {dam}\n",
+        "open": '[[water.regions]]\nkind = "all"\ndepth = 0.5\n'
+        "[[open]]\npoints = [[5.0, 0.0], [5.0, 2.0]]\nlevel = 0.5\n",
+    }
+    for name, body in cases.items():
+        (tmp_path / f"{name}.toml").write_text(head + body)
+        out = tmp_path / name
+        assert main(["run", str(tmp_path / f"{name}.toml"), "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        field = "'walls[0].points'" if name == "dam" else "'open[0].points'"
+        assert field in err and "on both sides" in err and "behind it at (5.05," in err, err
+        assert not out.exists()
+    (tmp_path / "one.toml").write_text(head + up + f"[[walls]]\npoints = {box}\n")  # the reservoir
+    assert main(["run", str(tmp_path / "one.toml"), "--out", str(tmp_path / "one"), "--quiet"]) == 0
 
 
 def test_a_checkpoint_with_a_reversed_wall_still_restarts(tmp_path, monkeypatch):

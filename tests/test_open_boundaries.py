@@ -668,6 +668,31 @@ def test_still_basin_open_lines_damp_a_perturbation():
 
 
 @pytest.mark.slow
+def test_a_hydrograph_rising_from_zero_fills_an_empty_channel_with_its_volume():
+    """Nothing in the channel and nothing flowing at t = 0 (the discharge ramps from 0
+    to 0.2 m^2/s in 1 s, then down to 0.05): the run completes and what came in is the
+    hydrograph's volume, 0.275 m^2 by t = 3 s.  Before, the first step was dt_max = 1 s
+    long (no particle, no flow at its start): none of the rise came in (0.174 m^2), and
+    the next step, against the first's infinite CFL step, failed as a collapse."""
+    scene = scene_from_dict(
+        {
+            "scene": {"name": "empty", "dim": 1, "t_end": 3.0},
+            "terrain": {"extent": [[0.0, 20.0]], "expr": "-0.05*x"},
+            "water": {"spacing": 0.1, "regions": [{"kind": "all", "depth": 0.0}]},
+            "inflow": [{"points": [[0.0]], "discharge": [[0.0, 0.0], [1.0, 0.2], [2.0, 0.05]]}],
+            "open": [{"points": [[20.0]], "level": -2.0, "treatment": "outflow"}],
+        }
+    )
+    sim = Simulation(scene)
+    assert sim.water.n == 0
+    while sim.t < scene.t_end:
+        sim.step(scene.t_end)
+    v_out, v_in = sim.open_volumes("water")
+    assert v_out == 0.0
+    assert sim.volume("water") == pytest.approx(v_in, rel=1e-12)
+    assert v_in == pytest.approx(0.275, rel=0.02)  # measured: 0.2771 (+0.75 %)
+
+
 def test_inflow_normal_flow():
     _, m, _ = simulate("inflow-channel")
     assert m["depth_error_rel"] <= 0.02
