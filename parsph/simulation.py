@@ -219,7 +219,10 @@ class Simulation:
     def _check_wall_sides(self) -> None:
         """Refuse a 2D wall with particles within a kernel support on its right and
         none on its left (:meth:`parsph.boundaries.Walls.facing_away`): drawn the wrong
-        way round, it would let them through.  Every rank holds every seed here."""
+        way round, it would let them through.  Refuse a wall or an open line with
+        particles within a kernel support on both sides
+        (:meth:`parsph.boundaries.Walls.sides`): both act on their fluid side only.
+        Every rank holds every seed here."""
         spacing = max(lay.spacing for lay in (self.scene.water, self.scene.soil) if lay)
         reach = SUPPORT * self.num.l_factor * spacing
         x = np.concatenate([lay.x for lay in self.layers.values()])
