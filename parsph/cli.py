@@ -281,12 +281,12 @@ def _run(args) -> int:
                 if restart is not None:
                     resolved = resolve_checkpoint(restart, resolved.scene.t_end, "scene.t_end")
                 else:
-                    again = args.overwrite or _same_scene(out, resolved.scene, resolved.base_dir)
+                    # the folder's scene.toml read once: the same scene (an attempt at
+                    # this run) starts again, another one is named
+                    differ = _recorded_differences(out, resolved.scene, resolved.base_dir)
+                    again = args.overwrite or differ == []
                     why = "and no checkpoint to resume"
-                    differ = None
-                    if not again:
-                        differ = _recorded_differences(out, resolved.scene, resolved.base_dir)
-                    if differ:
+                    if differ and not args.overwrite:
                         why = f"of a different scene (they differ in {', '.join(differ)}) {why}"
                     remove = _check_fresh_folder(out, again, why, resume_hint=False)
                     if seam.is_root:
@@ -398,12 +398,6 @@ def _completed_to(out: Path, scene, base_dir: Path | None = None) -> float | Non
             "--out, or --overwrite without --resume to run it again there"
         )
     return float(t)
-
-
-def _same_scene(out: Path, scene, base_dir: Path | None = None) -> bool:
-    """Whether ``out/scene.toml`` gives ``scene`` (its end time aside): the folder holds
-    an attempt at this same run (one that ended before its first checkpoint, say)."""
-    return _recorded_differences(out, scene, base_dir) == []
 
 
 def _check_fresh_folder(

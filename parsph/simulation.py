@@ -213,7 +213,7 @@ class Simulation:
         self._dt_local = math.inf
         self._pending = None  # first error noted on this rank, raised collectively
         self._derived = {}  # values of the current state, see _reuse
-        self._bed_memo: list[tuple[np.ndarray, np.ndarray]] = []  # see bed_gradient
+        self._bed_memo: list[tuple[tuple, np.ndarray]] = []  # see bed_gradient
         self.operators = self._assemble()
 
     def _check_wall_sides(self) -> None:
@@ -392,13 +392,13 @@ class Simulation:
         # the rates and follow_bed at the half and the full step): the last
         # BED_MEMO position sets are kept, compared to the bit
         x = np.ascontiguousarray(x, dtype=np.float64)
-        key = x.tobytes()
-        for i, (kx, grad) in enumerate(self._bed_memo):
-            if kx.shape == x.shape and kx.tobytes() == key:
+        key = (x.shape, x.tobytes())  # each kept set's key made once, when it is kept
+        for i, (k, grad) in enumerate(self._bed_memo):
+            if k == key:
                 self._bed_memo.insert(0, self._bed_memo.pop(i))
                 return grad.copy()
         grad = self._bed_gradient(x)
-        self._bed_memo.insert(0, (x.copy(), grad.copy()))
+        self._bed_memo.insert(0, (key, grad.copy()))
         del self._bed_memo[BED_MEMO:]
         return grad
 
