@@ -44,6 +44,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_args import add_out, positive_float, positive_int
 
 from parsph.io.checkpoint import (
     mpio_available,
@@ -69,13 +70,15 @@ COLUMNS = [
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--particles", type=float, default=1e6)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--particles", type=positive_float, default=1e6)
+    ap.add_argument("--repeat", type=positive_int, default=3)
     ap.add_argument("--dir", type=Path, default=None, help="where to write (default: a tmp dir)")
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    add_out(ap)
     args = ap.parse_args(argv)
     seam = make_seam()
     n = int(args.particles)
+    if n < 1:
+        ap.error(f"argument --particles: {args.particles:g} makes no particle")
     layers = synthetic_layers(n, seam.rank, seam.size)
     writers = ["root"] + (["mpio"] if seam.size > 1 and mpio_available() else [])
     base = None

@@ -25,10 +25,9 @@ import argparse
 import csv
 import math
 import time
-from pathlib import Path
 
-import numba
 import numpy as np
+from bench_args import add_out, add_threads, positive_float, set_threads
 
 from parsph.scene_io import scene_from_dict
 from parsph.simulation import Simulation
@@ -84,13 +83,14 @@ def run(bed: str, spacing: float, t_end: float, depth: float, relax: float) -> d
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--spacing", type=float, default=0.02)
-    ap.add_argument("--t-end", type=float, default=4.0)
-    ap.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
+    ap.add_argument("--spacing", type=positive_float, default=0.02)
+    ap.add_argument("--t-end", type=positive_float, default=4.0)
+    add_threads(ap)
+    add_out(ap)
     a = ap.parse_args()
     # one thread, as parsph run: a second one only spins on 50 particles, and on a busy
     # machine the spinning made a 4 s run take 294 s instead of 4 s
-    numba.set_num_threads(a.threads)
+    set_threads(a.threads)
     beds = ("horizontal", "follow", "curvature")
     cases = [(d, b, 0.0) for d in (0.05, 0.3) for b in beds]
     cases += [(0.05, b, 1.0) for b in beds[1:]]
@@ -103,7 +103,8 @@ def main() -> None:
             f"{r['growth_column_rel']:8.4f} {r['growth_sh_rel']:8.4f} "
             f"{r['steps']:7d} {r['wall_s']:7.1f}"
         )
-    out = Path(__file__).parent / "results" / "curvature_valley.csv"
+    a.out.mkdir(parents=True, exist_ok=True)
+    out = a.out / "curvature_valley.csv"
     with open(out, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()

@@ -47,8 +47,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from bench_args import RESULTS, add_threads, positive_int, set_threads
 
-from parsph.io.checkpoint import read_checkpoint
+from parsph.io.checkpoint import CheckpointError, read_checkpoint
 from parsph.run import resolve_checkpoint
 from parsph.scenes import particle_energies
 from parsph.simulation import Simulation
@@ -59,7 +60,7 @@ TERMS = {  # term -> numerics with it switched off
     "relaxations": {"soil_relax": 0.0, "water_relax": 0.0},
     "bulk": {"bulk": False},
 }
-OUT = Path(__file__).parent / "results" / "energy_budget.csv"
+OUT = RESULTS / "energy_budget.csv"
 
 
 def load(path: Path) -> tuple:
@@ -150,11 +151,19 @@ def budget(path: Path, steps: int, top: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoints", nargs="+", type=Path)
-    ap.add_argument("--steps", type=int, default=20, help="steps for the measured dE/dt")
-    ap.add_argument("--top", type=int, default=3, help="particles shown per term")
+    ap.add_argument("--steps", type=positive_int, default=20, help="steps for the measured dE/dt")
+    ap.add_argument("--top", type=positive_int, default=3, help="particles shown per term")
     ap.add_argument("--csv", type=Path, default=OUT)
+    add_threads(ap)
     args = ap.parse_args(argv)
-    rows = [budget(p, args.steps, args.top) for p in args.checkpoints]
+    set_threads(args.threads)
+    rows = []
+    for path in args.checkpoints:
+        try:
+            rows.append(budget(path, args.steps, args.top))
+        except (CheckpointError, OSError) as e:  # a missing or damaged checkpoint
+            print(f"energy_budget: {e}", file=sys.stderr)
+            return 2
     keys = ["run", "checkpoint", "t", "released_J", "dEdt_measured", "dEdt_water", "dEdt_soil"]
     keys += [*[f"P_{k}" for k in TERMS], "rest"]
     args.csv.parent.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ scene              metric                      spacings (m)
 =================  ==========================  ================================
 ``dam-break-dry``  ``l1_depth_error_rel``      0.08, 0.04, 0.02, 0.01
 ``dam-break-wet``  ``l1_depth_error_rel``      0.08, 0.04, 0.02, 0.01
-``thacker``        ``l1_surface_error_rel``    0.16, 0.08, 0.06, 0.04
+``thacker``        ``l1_surface_error_rel``    0.16, 0.08, 0.05, 0.04
 ``lake-at-rest``   ``max_speed`` (1D)          0.2, 0.1, 0.05, 0.025
 ``granular-dam-``  ``l1_depth_error_rel``      0.08, 0.04, 0.02, 0.01
 ``break``          (soil layer, Mangeney)
@@ -31,8 +31,12 @@ runs ``bouchut-lake`` and refines the water instead of the soil).
 
 The wall time covers only the stepping loop (``sim.step`` and the scene's
 per-step monitoring); scene set-up, particle seeding and the final metrics are
-excluded.  Numba compilation is excluded too: each scene is first run once at
-its coarsest spacing with a tiny end time (warm-up) before anything is timed.
+excluded.  Numba compilation is excluded too: each scene is first run once, whole,
+at its coarsest spacing (warm-up, untimed) before anything is timed.  A warm-up
+of a few steps is not enough: some kernels first run later in a run (a soil
+front reaching the water, a film forming), and one of them compiled 5.8 s into
+the timed loop of ``bouchut-lake-wave`` at 0.02 m (30.5 s timed from a cold
+cache against 11.1 s warm).
 
 Per scene, the observed order of convergence is the least-squares slope of
 log(error) against log(spacing) (NaN when fewer than two positive errors).
@@ -78,9 +82,9 @@ import argparse
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from bench_args import add_out, add_threads, set_threads
 
 from parsph.io.tables import machine_info, write_rows_csv
 from parsph.run import resolve
@@ -90,7 +94,9 @@ from parsph.simulation import Simulation
 SCENES: dict[str, tuple[str, str, tuple[float, ...]]] = {
     "dam-break-dry": ("l1_depth_error_rel", "water.spacing", (0.08, 0.04, 0.02, 0.01)),
     "dam-break-wet": ("l1_depth_error_rel", "water.spacing", (0.08, 0.04, 0.02, 0.01)),
-    "thacker": ("l1_surface_error_rel", "water.spacing", (0.16, 0.08, 0.06, 0.04)),
+    # spacings that divide the 4 m basin, so that every lattice is centred on it (at
+    # 0.06 m it sat 6e-6 m off centre, and its error was twice the coarser 0.08 m's)
+    "thacker": ("l1_surface_error_rel", "water.spacing", (0.16, 0.08, 0.05, 0.04)),
     "lake-at-rest": ("max_speed", "params.spacing", (0.2, 0.1, 0.05, 0.025)),
     "granular-dam-break": ("l1_depth_error_rel", "soil.spacing", (0.08, 0.04, 0.02, 0.01)),
     "bouchut-lake": (
@@ -108,9 +114,6 @@ SCENES: dict[str, tuple[str, str, tuple[float, ...]]] = {
 #: study -> the scene it runs, where the two names differ
 SCENE_OF: dict[str, str] = {"bouchut-lake-wave": "bouchut-lake"}
 
-#: end time of the warm-up run (s): a few steps, enough to compile every kernel
-WARMUP_T_END = 1e-3
-
 COLUMNS = [
     "scene",
     "spacing",
@@ -124,14 +127,6 @@ COLUMNS = [
     "observed_order",
     "machine",
 ]
-
-
-def set_threads(n: int) -> int:
-    """Set the Numba threads (capped at the pool size); returns the number in use."""
-    import numba
-
-    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
-    return numba.get_num_threads()
 
 
 def run_scene(name: str, overrides: dict[str, str]) -> tuple[Simulation, dict, float]:
@@ -179,13 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         help=f"comma-separated scenes (default: {','.join(SCENES)})",
     )
     p.add_argument("--quick", action="store_true", help="only the two coarsest spacings")
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=Path(__file__).resolve().parent / "results",
-        help="output folder (default: benchmarks/results)",
-    )
-    p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
+    add_out(p)
+    add_threads(p)
     args = p.parse_args(argv)
 
     names = [s.strip() for s in args.scenes.split(",") if s.strip()]
@@ -197,13 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     machine = machine_info()
     print(f"machine: {machine}; ranks 1, threads {threads}", flush=True)
 
-    # Warm-up: compile every Numba kernel each scene uses before timing anything.
+    # Warm-up: compile every Numba kernel each scene uses before timing anything, by
+    # running it whole at its coarsest spacing (some kernels first run late in a run)
     t0 = time.perf_counter()
     for name in names:
         _, key, spacings = SCENES[name]
-        run_scene(
-            SCENE_OF.get(name, name), {key: str(spacings[0]), "scene.t_end": str(WARMUP_T_END)}
-        )
+        run_scene(SCENE_OF.get(name, name), {key: str(spacings[0])})
     print(f"warm-up (Numba compile or cache load): {time.perf_counter() - t0:.1f} s\n", flush=True)
 
     print(HEADER)

@@ -27,10 +27,12 @@ t = 1, 2, 3, 4 s, with ``--parsph`` beside parsph's own run of ``bouchut-lake``.
 at rest stays at rest, and a thin dry Coulomb layer on the slope accelerates at
 g kappa (tan(theta) - tan(delta)).
 
-Writes ``benchmarks/results/fv_bouchut.csv`` (runs) and
-``benchmarks/results/fv_bouchut_deposit.csv`` (quantiles).
+Writes ``fv_bouchut.csv`` (runs) and ``fv_bouchut_deposit.csv`` (quantiles) in
+``--out`` (default ``benchmarks/results``).  A case run again replaces its rows;
+the rows of cases not run this time stay (a run without ``--fine`` or
+``--parsph`` keeps their rows).
 
-    python benchmarks/fv_bouchut.py [--fine] [--parsph] [--checks]
+    python benchmarks/fv_bouchut.py [--fine] [--parsph] [--checks] [--threads N] [--out DIR]
 """
 
 from __future__ import annotations
@@ -38,12 +40,10 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from pathlib import Path
 
 import numpy as np
+from bench_args import add_out, add_threads, merge_csv, set_threads
 from fv_two_layer import DRY, G, TwoLayerGrid
-
-from parsph.io.tables import write_rows_csv
 
 LENGTH = 10.0
 FRONT_DEPTH = 1e-3  # m, as parsph.scenes.bouchut
@@ -266,7 +266,10 @@ def main() -> None:
     ap.add_argument("--fine", action="store_true", help="add dx = 0.00125 and 0.000625 m (3 min)")
     ap.add_argument("--parsph", action="store_true", help="parsph's own run beside (about 20 s)")
     ap.add_argument("--checks", action="store_true", help="the solver's own checks first")
+    add_threads(ap)
+    add_out(ap)
     a = ap.parse_args()
+    set_threads(a.threads)
     if a.checks:
         checks()
     grids = [0.02, 0.01, 0.005, 0.0025] + ([0.00125, 0.000625] if a.fine else [])
@@ -295,9 +298,11 @@ def main() -> None:
     for d in sorted(deposits, key=lambda d: d["t_s"]):
         qs = " ".join(f"{d[f'q{round(100 * q)}_m']:7.3f}" for q in QUANTILES)
         print(f"{d['t_s']:4.1f} {d['solver'][:28]:>28} {qs}")
-    out = Path(__file__).parent / "results"
-    for name, table in (("fv_bouchut.csv", rows), ("fv_bouchut_deposit.csv", deposits)):
-        print(f"wrote {write_rows_csv(out / name, table, list(table[0]))}")
+    for name, table, key in (
+        ("fv_bouchut.csv", rows, ("variant", "order", "dx_m")),
+        ("fv_bouchut_deposit.csv", deposits, ("t_s", "solver")),
+    ):
+        print(f"wrote {merge_csv(a.out / name, table, key)}")
 
 
 if __name__ == "__main__":

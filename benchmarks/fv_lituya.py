@@ -28,7 +28,8 @@ for 2 s; the energy's largest rise above its running minimum over the energy
 released.  Also the deepest soil column, where the non-hyperbolic impact zone
 shows.
 
-Writes ``benchmarks/results/fv_lituya.csv``.
+Writes ``fv_lituya.csv`` in ``--out`` (default ``benchmarks/results``); a grid
+run again (same cell, order, drag and pore rule) replaces its row.
 
     python benchmarks/fv_lituya.py [--grids 4,2,1,0.5] [--order 2] [--drag 0.0016]
         [--t-after 40] [--nopore] [--checks]
@@ -37,12 +38,11 @@ Writes ``benchmarks/results/fv_lituya.csv``.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import time
-from pathlib import Path
 
 import numpy as np
+from bench_args import add_out, add_threads, merge_csv, positive_float, positive_floats, set_threads
 from fv_two_layer import G, TwoLayerGrid
 
 DEPTH = 122.0  # m, still water over the floor
@@ -193,16 +193,24 @@ def checks() -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--grids", default="4,2,1,0.5", help="cell sizes, m (0.125 m: 5 min)")
+    ap.add_argument(
+        "--grids",
+        type=positive_floats,
+        default=[4, 2, 1, 0.5],
+        help="cell sizes, m (0.125 m: 5 min)",
+    )
     ap.add_argument("--order", type=int, default=2, choices=(1, 2))
     ap.add_argument("--drag", type=float, default=0.0016, help="m_f, 1/m (lituya's default)")
-    ap.add_argument("--t-after", type=float, default=40.0, help="s after impact")
+    ap.add_argument("--t-after", type=positive_float, default=40.0, help="s after impact")
     ap.add_argument("--nopore", action="store_true", help="K_p = kappa^2 under water too")
     ap.add_argument("--checks", action="store_true", help="the lake at rest first")
+    add_threads(ap)
+    add_out(ap)
     a = ap.parse_args()
+    set_threads(a.threads)
     if a.checks:
         checks()
-    rows = [run(float(dx), a.order, a.drag, a.t_after, not a.nopore) for dx in a.grids.split(",")]
+    rows = [run(dx, a.order, a.drag, a.t_after, not a.nopore) for dx in a.grids]
     head = ("dx m", "order", "drag", "impact", "wave", "t s", "885 m", "run-up", "h_s max")
     head += ("wall s",)
     print("{:>6} {:>5} {:>7} {:>7} {:>7} {:>5} {:>7} {:>7} {:>7} {:>7}".format(*head))
@@ -213,19 +221,8 @@ def main() -> None:
             f"{r['wave_height_885m_m']:7.1f} {r['runup_m']:7.1f} {r['soil_depth_max_m']:7.0f} "
             f"{r['wall_s']:7.1f}"
         )
-    out = Path(__file__).parent / "results" / "fv_lituya.csv"
-    new = not out.exists() or _header(out) != list(rows[0])  # a table of other columns: anew
-    with open(out, "w" if new else "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        if new:
-            w.writeheader()
-        w.writerows(rows)
-    print(f"appended to {out}")
-
-
-def _header(path: Path) -> list[str]:
-    with open(path, newline="") as f:
-        return next(csv.reader(f), [])
+    key = ("dx_m", "order", "drag", "pore")
+    print(f"wrote {merge_csv(a.out / 'fv_lituya.csv', rows, key)}")
 
 
 if __name__ == "__main__":

@@ -15,9 +15,9 @@ import argparse
 import csv
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from bench_args import add_out, add_threads, key_value, set_threads
 
 from parsph.io.plots import plot_gauges
 from parsph.run import resolve
@@ -51,16 +51,18 @@ def compare(sets: dict) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", type=key_value)
+    add_out(ap)
+    add_threads(ap)
     a = ap.parse_args(argv)
-    sets = dict(s.split("=", 1) for s in a.set)
+    set_threads(a.threads)
+    sets = dict(a.set)
     c = compare(sets)
     print(f"case A {c['wall_a']:.1f} s, case B {c['wall_b']:.1f} s (wall)")
     print(f"compared up to t = {c['t_stop']:.1f} s after impact "
           f"(a reflection from case B's wall could be back at {c['t_return']:.0f} s)")  # fmt: skip
     print(f"RMS(A - B) / peak(B) = {c['rms_rel']:.4f}  (issue 5: <= 0.05)")
-    out = Path(a.out)
+    out = a.out
     out.mkdir(parents=True, exist_ok=True)
     plot_gauges(out / "lituya_cases.png", c["b"][:, 0],
                 {"case B (flat floor)": c["b"][:, 1],

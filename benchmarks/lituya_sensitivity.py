@@ -11,9 +11,13 @@ the seed, with each run's wall time; writes
     python benchmarks/lituya_sensitivity.py --rows base drag0 --t-end 45
 
 The runs stop at ``--t-end`` (after the maximum run-up, near 30 s after impact),
-so the table reports the generation and run-up phase only.  Rows already in the
-CSV that were not run this time are kept (a run of some rows replaces those rows
-only).
+so the table reports the generation and run-up phase only.  Each row's ``t_end_s``
+is in the CSV, and the CSV is written after every run (a failure later loses
+nothing).  Rows already in the CSV that were not run this time, or were run to
+another ``--t-end``, are kept (a run replaces its rows at the same ``--t-end``
+only; rows from before the column was added count as 40 s, the default they were
+run at).  A metric the run could not measure (no run-up yet in a short run:
+``null`` in ``summary.json``) is NaN.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from bench_args import RESULTS, positive_float
 
 KEYS = (
     "impact_velocity_mps",
@@ -100,12 +106,13 @@ def run_row(name: str, sets: dict, t_end: float, out: Path) -> dict:
     proc = subprocess.run(args, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     row = {"row": name, "settings": " ".join(f"{k}={v}" for k, v in sets.items()) or "defaults"}
+    row["t_end_s"] = t_end
     summary = out / "summary.json"
     if summary.exists():
         s = json.loads(summary.read_text())
-        row |= {k: s["metrics"].get(k, math.nan) for k in KEYS}
+        row |= {k: _number(s["metrics"].get(k)) for k in KEYS}
         row["status"] = s["status"]
-        row["energy_growth_rel"] = s["metrics"].get("energy_growth_rel", math.nan)
+        row["energy_growth_rel"] = _number(s["metrics"].get("energy_growth_rel"))
     else:
         row |= {k: math.nan for k in KEYS} | {"status": "failed", "energy_growth_rel": math.nan}
         print(proc.stderr[-2000:], file=sys.stderr)
@@ -113,18 +120,33 @@ def run_row(name: str, sets: dict, t_end: float, out: Path) -> dict:
     return row
 
 
+def _number(value) -> float:
+    """A metric from ``summary.json`` as a float: NaN where it is missing or ``null``
+    (a non-finite value, such as the run-up of a run too short to have one)."""
+    return math.nan if value is None else float(value)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Merge ``rows`` into the CSV at ``path`` (:func:`merge_rows`) and write it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = merge_rows(path, rows)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
-    ap.add_argument("--t-end", type=float, default=40.0)
-    ap.add_argument(
-        "--csv", default=str(Path(__file__).parent / "results" / "lituya_sensitivity.csv")
-    )
+    ap.add_argument("--t-end", type=positive_float, default=40.0)
+    ap.add_argument("--csv", type=Path, default=RESULTS / "lituya_sensitivity.csv")
     a = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.rows:
             rows.append(run_row(name, ROWS[name], a.t_end, Path(tmp) / name))
+            write_csv(a.csv, rows)
             r = rows[-1]
             print(
                 f"{name:>12} "
@@ -140,27 +162,25 @@ def main(argv=None) -> int:
         print(
             f"{r['row']:>12} " + " ".join(f"{r[k]:8.1f}" for k in KEYS) + f"  {r['wall_s']:6.1f} s"
         )
-    path = Path(a.csv)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rows = merge_rows(path, rows)
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    print(f"wrote {path}")
+    print(f"wrote {a.csv}")
     return 0
 
 
 def merge_rows(path: Path, new: list[dict]) -> list[dict]:
     """The rows of the CSV at ``path`` (if any) with those in ``new`` replaced or
-    added, in ``ROWS`` order (rows the script no longer defines last)."""
+    added, one per row name and end time, in ``ROWS`` order (rows the script no longer
+    defines last), then by end time.  Old rows without ``t_end_s`` were run to 40 s."""
     old = []
     if path.exists():
         with path.open(newline="") as f:
-            old = list(csv.DictReader(f))
-    by_name = {r["row"]: r for r in old} | {r["row"]: r for r in new}
+            old = [{"t_end_s": "40.0"} | r for r in csv.DictReader(f)]
+
+    def key(r: dict) -> tuple[str, float]:
+        return r["row"], float(r["t_end_s"])
+
+    merged = {key(r): r for r in old} | {key(r): r for r in new}
     order = {name: i for i, name in enumerate(ROWS)}
-    return sorted(by_name.values(), key=lambda r: order.get(r["row"], len(order)))
+    return sorted(merged.values(), key=lambda r: (order.get(r["row"], len(order)), key(r)[1]))
 
 
 if __name__ == "__main__":

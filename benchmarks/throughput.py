@@ -60,6 +60,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench_args import add_out, positive_float, positive_int, positive_ints
+
 from parsph.io.tables import machine_info, write_rows_csv
 
 TARGET_PER_CORE = 3e5  # particle-steps/s on one core
@@ -229,16 +231,18 @@ def _num(v, fmt: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=20, help="timed steps (default 20)")
-    p.add_argument("--dx", type=float, default=0.0154, help="particle spacing, m (default 0.0154)")
-    p.add_argument("--threads", default="1,2", help="comma-separated thread counts (default 1,2)")
-    p.add_argument("--skip-startup", action="store_true", help="do not time the start-up")
+    p.add_argument("--steps", type=positive_int, default=20, help="timed steps (default 20)")
     p.add_argument(
-        "--out",
-        type=Path,
-        default=Path(__file__).resolve().parent / "results",
-        help="output folder (default: benchmarks/results)",
+        "--dx", type=positive_float, default=0.0154, help="particle spacing, m (default 0.0154)"
     )
+    p.add_argument(
+        "--threads",
+        type=positive_ints,
+        default=[1, 2],
+        help="comma-separated thread counts (default 1,2)",
+    )
+    p.add_argument("--skip-startup", action="store_true", help="do not time the start-up")
+    add_out(p)
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -247,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     machine = machine_info()
-    threads = [int(t) for t in args.threads.split(",") if t.strip()]
+    threads = args.threads
     print(f"machine: {machine}", flush=True)
     print(f"2D dam break, dx = {args.dx:g} m, {WARMUP_STEPS} warm-up + {args.steps} timed steps")
 

@@ -91,6 +91,9 @@ RHEOLOGY_PARAMS = {
     "newtonian": ("mu",),
     "bingham": ("tau_y", "mu"),
 }
+#: The laws whose stress is frictional (proportional to the effective normal stress),
+#: which ``pore_pressure`` reduces; newtonian and bingham do not use it.
+PORE_LAWS = ("coulomb", "quadratic", "voellmy")
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,8 @@ File layout
     [soil.rheology]         # optional, default Coulomb with delta = 30 deg
     law = "coulomb"         # coulomb | quadratic | voellmy | newtonian | bingham
     delta = 20.0            # coulomb, quadratic: basal friction angle (deg)
-    pore_pressure = 0.0     # optional pore-pressure ratio lambda in [0, 1)
+    pore_pressure = 0.0     # coulomb, quadratic, voellmy: optional pore-pressure
+                            #   ratio lambda in [0, 1)
     # quadratic: mu_cf (Pa s^2); voellmy: mu (-), xi (m/s^2);
     # newtonian: mu (Pa s); bingham: tau_y (Pa), mu (Pa s),
     #   bingham = "exact" | "chebyshev"
@@ -149,6 +150,7 @@ import numpy as np
 from .expr import ExprError, compile_expr
 from .particles import lattice_cells
 from .scene import (
+    PORE_LAWS,
     RHEOLOGIES,
     RHEOLOGY_PARAMS,
     Gauge,
@@ -748,7 +750,9 @@ def _parse_rheology(st: Mapping) -> Rheology:
         if key in ("law", "bingham"):
             continue
         path = f"soil.rheology.{key}"
-        if key not in RHEOLOGY_PARAMS[law] + ("pore_pressure",):
+        if key not in RHEOLOGY_PARAMS[law] + (("pore_pressure",) if law in PORE_LAWS else ()):
+            # newtonian and bingham do not depend on the normal stress that the
+            # pore pressure reduces: a ratio set for them did nothing
             raise SceneError(path, f"not used by the '{law}' rheology")
         kw[key] = _float(rt[key], path)
     for key in RHEOLOGY_PARAMS[law]:
@@ -1661,7 +1665,8 @@ def scene_to_toml(scene: Scene) -> str:
                 "follow_bed": so.follow_bed,
             },
         )  # fmt: skip
-        used = ("law", "pore_pressure", *RHEOLOGY_PARAMS[rh.law])
+        used = ("law", *(("pore_pressure",) if rh.law in PORE_LAWS else ()))
+        used += RHEOLOGY_PARAMS[rh.law]
         used += ("bingham",) if rh.law == "bingham" else ()
         parts += _section("[soil.rheology]", {k: getattr(rh, k) for k in used})
         for r in so.regions:

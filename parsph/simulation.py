@@ -122,13 +122,50 @@ class Work:
         return out
 
 
+def _dry_side_of_loop(pts: np.ndarray, x: np.ndarray) -> int:
+    """Index of a point of ``x`` (n, 2) on the dry side of the closed polyline ``pts``
+    (its last point its first), -1 if none or if the line is open.  The fluid is on
+    the left of each segment: inside a counter-clockwise loop (positive shoelace
+    area), outside a clockwise one.  Inside by the even-odd rule (a ray towards +x);
+    a point on the line (to 1e-9 of the loop's size) is on neither side.  Each
+    segment looks only at the points in its band of y (sorted once)."""
+    if len(pts) < 4 or not np.array_equal(pts[0], pts[-1]) or len(x) == 0:
+        return -1
+    a, b = pts[:-1], pts[1:]
+    area = 0.5 * float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
+    tol = 1e-9 * float(np.ptp(pts, axis=0).max())
+    order = np.argsort(x[:, 1], kind="stable")
+    ys = x[order, 1]
+    inside = np.zeros(len(x), bool)
+    on_line = np.zeros(len(x), bool)
+    for (x0, y0), (x1, y1) in zip(a, b):
+        lo, hi = (
+            np.searchsorted(ys, min(y0, y1) - tol),
+            np.searchsorted(ys, max(y0, y1) + tol, "right"),
+        )
+        idx = order[lo:hi]
+        px, py = x[idx, 0], x[idx, 1]
+        crosses = (y0 > py) != (y1 > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x0 + (py - y0) * (x1 - x0) / (y1 - y0)
+        inside[idx] ^= crosses & (px < xc)
+        d = np.array([x1 - x0, y1 - y0])
+        t = np.clip(((px - x0) * d[0] + (py - y0) * d[1]) / max(d @ d, 1e-300), 0.0, 1.0)
+        on_line[idx] |= np.hypot(px - x0 - t * d[0], py - y0 - t * d[1]) <= tol
+    dry = (~inside if area > 0.0 else inside) & ~on_line
+    return int(np.argmax(dry)) if dry.any() else -1
+
+
 class _SoilTop:
     """The bed the water is seeded on: terrain plus the summation depth of the soil."""
 
     def __init__(self, sim: Simulation):
         self.sim = sim
         soil_layer = sim.layers["soil"]
-        self.ws = sim.sources("soil", soil_layer.x, soil_layer.v, soil_layer.h)
+        # with the soil's buffers across its open lines, as the rates see it: without
+        # them still water next to an open line over soil was seeded 1.8246 m deep over
+        # 0.1754 m of soil, where the model's soil is 0.2 m deep, and moved
+        self.ws = sim.sources("soil", soil_layer.x, soil_layer.v, soil_layer.h, open_ghosts=True)
 
     def elevation(self, p: np.ndarray) -> np.ndarray:
         return self.sim.terrain.elevation(p) + self.sim.soil_depth_at(p, self.ws)
@@ -161,13 +198,17 @@ class Simulation:
         self.walls = Walls(scene.walls, self.dim, self.extent, lines=[*scene.open, *scene.inflow])
         self.search = {name: NeighbourSearch(16 if self.dim == 1 else 48) for name in LAYERS}
         self.cross_search = NeighbourSearch(16 if self.dim == 1 else 48)
-        # the soil first: water regions filled "to a level" stand on the soil (Z + h_s)
+        # the soil first: water regions filled "to a level" stand on the soil (Z + h_s),
+        # its buffers across open lines included (made again below, afresh)
         self.layers = {}
+        self.t = 0.0
+        self.open = {}
         if scene.soil is not None:
             self.layers["soil"] = seed_layer(
                 "soil", scene.soil, self.terrain, self.extent, self.dim,
                 base_dir=base_dir, walls=self.walls,
             )  # fmt: skip
+            self.open = self._open_boundaries(scene, base_dir, water=False)
         if scene.water is not None:
             bed = _SoilTop(self) if scene.soil is not None else self.terrain
             water_layer = seed_layer(
@@ -175,10 +216,21 @@ class Simulation:
                 base_dir=base_dir, walls=self.walls,
             )  # fmt: skip
             self.layers = {"water": water_layer, **self.layers}
+            if not water_layer.n and not scene.inflow:
+                # the scene check measures a level over the terrain; here the soil's top
+                # is known: a level below it everywhere seeded nothing, and ran empty
+                raise SceneError(
+                    "water.regions",
+                    "the water layer would have no particle: its regions' levels are at "
+                    "or below the top of the soil (terrain plus the soil's depth) "
+                    "everywhere they reach (a level fills the water over the soil; a "
+                    "layer needs at least one particle unless an [[inflow]] feeds it)",
+                )
         if check_walls:
             self._check_wall_sides()
         seeds = self.layers.get("soil")
         self.soil_seed_depth = float(seeds.h.max()) if seeds is not None and seeds.n else 0.0
+        self.speed_bound = self._speed_bound()  # from every seeded particle, on every rank
         # every rank seeded every particle (same gids everywhere); keep this rank's share
         self._distribute()
         self.water = self.layers.get("water")
@@ -198,12 +250,6 @@ class Simulation:
             and not self._bed_is_planar(scene.soil.spacing)
         )
         self.open = self._open_boundaries(scene, base_dir)
-        # the conservative bulk and the open-line ghosts do not mix yet (README, known gaps):
-        # with open lines the water uses the corrected forms everywhere; numerics.bulk =
-        # false asks for them in a closed scene too (a reference run for an open one)
-        self.bulk = "water" not in self.open and self.num.bulk
-        # without it the bulk's depth relaxation still acts on flat beds (_relax_flat)
-        self._flat_relax = not self.bulk and self.num.bulk_depth
         self.t = 0.0
         self.steps = 0
         self.dt = 0.0
@@ -217,6 +263,20 @@ class Simulation:
         self._derived = {}  # values of the current state, see _reuse
         self._bed_memo: list[tuple[tuple, np.ndarray]] = []  # see bed_gradient
         self.operators = self._assemble()
+
+    @property
+    def bulk(self) -> bool:
+        """Whether the water runs the conservative bulk.  It and the open-line ghosts
+        do not mix yet (README, known gaps): with open lines the water uses the
+        corrected forms everywhere; ``numerics.bulk = false`` asks for them in a closed
+        scene too (a reference run for an open one).  Read from ``num`` at each call,
+        so a caller that swaps ``num`` (``benchmarks/energy_budget.py``) switches it."""
+        return "water" not in self.open and self.num.bulk
+
+    @property
+    def _flat_relax(self) -> bool:
+        """Without the bulk, its depth relaxation still acts on flat beds (_relax_flat)."""
+        return not self.bulk and self.num.bulk_depth
 
     def _check_wall_sides(self) -> None:
         """Refuse a 2D wall, open line or inflow line with particles within a kernel
@@ -269,6 +329,60 @@ class Simulation:
                     f"(one behind it at ({at}); behind: {side}), but {what}: limit the "
                     "regions to its fluid side",
                 )
+        # a closed wall holds the fluid on one side as a whole: inside a basin drawn
+        # counter-clockwise, outside an obstacle drawn clockwise; a region beyond it
+        # (farther than a kernel: not caught above) was seeded there and ran apart
+        if self.dim == 2:
+            for k, wall in enumerate(self.scene.walls):
+                i = _dry_side_of_loop(np.asarray(wall.points, float), x)
+                if i >= 0:
+                    at = ", ".join(f"{c:.10g}" for c in x[i])
+                    raise SceneError(
+                        f"walls[{k}].points",
+                        f"this closed wall holds the fluid on its left (inside when its "
+                        f"points run counter-clockwise, outside when clockwise), but a "
+                        f"particle is seeded on its other side, at ({at}): limit the "
+                        "regions to its fluid side",
+                    )
+
+    def _speed_bound(self) -> float:
+        """The largest speed a particle can reach without the run having gone unstable
+        (m/s): twice the speed of a fall from the highest surface the scene starts with
+        to its lowest ground, plus the fastest seeded particle,
+
+        .. math::
+
+            v_{max} = 2 \\sqrt{2 g (z_{top} - z_{bot})} + \\max_i |v_i(0)|.
+
+        Energy bounds a parcel's speed by :math:`\\sqrt{2 g \\Delta z}`; the pressure
+        drives a front beyond it (Ritter's dam break runs at :math:`2 \\sqrt{g h_0}`,
+        :math:`\\sqrt 2` times the fall from its surface), and the factor 2 leaves room
+        above that.  :math:`z_{top}` is the highest ground under a seeded particle plus
+        the deepest particle of each layer, or an open line's highest level;
+        :math:`z_{bot}` the lowest ground on a lattice of the extent (4097 points in 1D,
+        257 x 257 in 2D).  A scene with an inflow has no bound (inf): the inflow brings
+        in the speed of its discharge.  Computed from the seeded state, before the
+        particles are shared out, so every rank and every restart has the same bound.
+        A dry slide coming to rest on a floor with its depth safeguard off gained
+        energy without limit (112 m/s off a 5.8 m drop) and the run completed.
+        """
+        if self.scene.inflow:
+            return math.inf
+        seeded = [lay for lay in self.layers.values() if lay.n]
+        if not seeded:
+            return math.inf
+        ground = max(float(self.terrain.elevation(lay.x).max()) for lay in seeded)
+        levels = [
+            max(lv for _, lv in o.level) if isinstance(o.level, tuple) else float(o.level)
+            for o in self.scene.open
+        ]
+        z_top = max([ground + sum(float(lay.h.max()) for lay in seeded), *levels])
+        axes = [np.linspace(lo, hi, 4097 if self.dim == 1 else 257) for lo, hi in self.extent]
+        lattice = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+        z = self.terrain.elevation(lattice)
+        z_bot = float(np.min(z[np.isfinite(z)], initial=ground))
+        v0 = max(float(np.sqrt(np.max(np.sum(lay.v**2, axis=1)))) for lay in seeded)
+        return 2.0 * math.sqrt(2.0 * self.g * max(z_top - z_bot, 0.0)) + v0
 
     def _squeezed_soil_hint(self) -> str:
         """What to try when the step collapses with the soil piled up and its depth
@@ -297,20 +411,23 @@ class Simulation:
         )
 
     # ------------------------------------------------------------------ assembly
-    def _open_boundaries(self, scene: Scene, base_dir) -> dict[str, OpenBoundaries]:
+    def _open_boundaries(
+        self, scene: Scene, base_dir, water: bool = True
+    ) -> dict[str, OpenBoundaries]:
         """Open lines and inflows per layer: the water's absorb (or let out) and feed;
         the soil's let it out (outflow: its buffer keeps the star state, so the soil
-        flows on across the line instead of ending there in a free front)."""
+        flows on across the line instead of ending there in a free front).  ``water``
+        False: the soil's only (the water is seeded on the soil and its buffers)."""
         if not (scene.open or scene.inflow):
             return {}
         out = {}
         args = (self.dim, self.extent, self.elevation_clamped, self.g)
-        if self.water is not None:
+        if water and scene.water is not None:
             out["water"] = OpenBoundaries(
                 scene.open, scene.inflow, *args, scene.water.spacing, self.num.l_factor,
                 self.num.depth_floor,
             )  # fmt: skip
-        if self.soil is not None and scene.open:
+        if scene.soil is not None and scene.open:
             out["soil"] = OpenBoundaries(
                 scene.open, (), *args, scene.soil.spacing, self.num.l_factor,
                 self.num.depth_floor, absorbing=False,
@@ -1002,6 +1119,17 @@ class Simulation:
         for name, (x1, v1, h1) in s1.items():
             self._check(name, x1, v1, h1, s0[name][0])
         self._raise_pending()
+        fast = self.seam.max(
+            max((float(np.max(np.sum(v1**2, axis=1), initial=0.0)) for _, v1, _ in s1.values()))
+        )
+        if fast > self.speed_bound**2:  # a speed energy cannot give: unstable (global)
+            raise SimulationError(
+                f"a particle runs at {math.sqrt(fast):.3g} m/s at t={self.t:.6g} s, faster "
+                f"than the scene's energy allows ({self.speed_bound:.3g} m/s: twice the "
+                "speed of a fall from its highest surface to its lowest ground, plus its "
+                f"fastest start): the run has gone unstable{self._squeezed_soil_hint()}",
+                {"term": "speed"},
+            )
         if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
             raise SimulationError(
                 f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
@@ -1193,8 +1321,8 @@ class Simulation:
     def _surface(self, name: str, under: bool) -> np.ndarray:
         lay = self.layers[name]
         top = lay.h + self.elevation(lay.x)
-        if under:
-            ws = self.sources("soil", self.soil.x, self.soil.v, self.soil.h)
+        if under:  # the soil as the rates see it, its buffers across open lines too
+            ws = self.sources("soil", self.soil.x, self.soil.v, self.soil.h, open_ghosts=True)
             top = top + self.soil_depth_at(lay.x, ws)
         return top
 

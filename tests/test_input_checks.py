@@ -262,3 +262,62 @@ def test_river_bend_banks_that_would_cross_are_refused(r_in, segments, fewest):
     sets = {"params.r_in": str(r_in), "params.segments": str(segments)}
     err = _field(resolve, "river-bend", sets)
     assert err.field == "params.segments" and f"must be >= {fewest}" in str(err)
+
+
+def test_water_filled_to_a_level_below_the_soil_top_is_refused():
+    """A water region filled to a level that lies below the top of the soil (terrain
+    plus soil depth) wherever it reaches seeds nothing: refused before the run, naming
+    the water's regions.  It ran, without water, and completed."""
+    from parsph.simulation import Simulation
+
+    d = {
+        "scene": {"name": "buried", "dim": 1, "t_end": 1.0},
+        "terrain": {"extent": [[0.0, 20.0]], "expr": "0.1*x"},
+        "water": {
+            "spacing": 0.4,
+            "regions": [{"kind": "box", "lo": [0.0], "hi": [10.0], "level": 1.5}],
+        },
+        "soil": {
+            "spacing": 0.25,
+            "regions": [{"kind": "box", "lo": [0.0], "hi": [12.0], "level": 2.0}],
+        },
+        "walls": [{"points": [[0.0]]}, {"points": [[20.0]]}],
+    }
+    scene = scene_from_dict(d)  # the scene check measures a level over the terrain
+    with pytest.raises(SceneError, match="water.regions.*at or below the top of the soil"):
+        Simulation(scene)
+    d["water"]["regions"][0]["level"] = 2.5  # above the soil's top: water
+    assert Simulation(scene_from_dict(d)).water.n > 0
+
+
+def test_a_region_beyond_a_closed_wall_is_refused_however_far_from_it():
+    """Soil seeded outside a walled basin (drawn counter-clockwise, the fluid inside),
+    3 m from its wall: refused, naming the wall.  Within a kernel of the wall this was
+    caught (particles on both sides); farther out the region was seeded and ran on
+    its own outside the basin.  Inside an obstacle drawn clockwise the same."""
+    from parsph.simulation import Simulation
+
+    basin = [[0.0, 0.0], [30.0, 0.0], [30.0, 10.0], [0.0, 10.0], [0.0, 0.0]]
+    d = {
+        "scene": {"name": "behind", "dim": 2, "t_end": 1.0},
+        "terrain": {"extent": [[0.0, 40.0], [0.0, 10.0]], "expr": "0.01*x"},
+        "water": {
+            "spacing": 0.5,
+            "regions": [{"kind": "box", "lo": [0, 0], "hi": [30, 10], "level": 1.0}],
+        },
+        "soil": {
+            "spacing": 0.5,
+            "regions": [{"kind": "box", "lo": [33, 3], "hi": [38, 7], "depth": 0.5}],
+        },
+        "walls": [{"points": basin}],
+    }
+    with pytest.raises(SceneError, match=r"walls\[0\].points.*closed wall.*\(33"):
+        Simulation(scene_from_dict(d))
+    d["soil"]["regions"][0] |= {"lo": [10, 3], "hi": [15, 7]}  # inside: fine
+    Simulation(scene_from_dict(d))
+    # an obstacle (clockwise) with soil inside it, far from its sides
+    d["walls"].append({"points": [[18.0, 2.0], [18.0, 8.0], [26.0, 8.0], [26.0, 2.0], [18.0, 2.0]]})
+    d["water"]["regions"][0] |= {"hi": [15, 10]}
+    d["soil"]["regions"][0] |= {"lo": [20.5, 4], "hi": [23.5, 6]}
+    with pytest.raises(SceneError, match=r"walls\[1\].points.*closed wall"):
+        Simulation(scene_from_dict(d))

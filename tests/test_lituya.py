@@ -43,6 +43,24 @@ def test_bad_parameters_are_refused():
         resolve("lituya", {"params.width": "200"})
 
 
+def test_a_run_ended_before_the_impact_or_the_run_up_writes_its_summary(tmp_path):
+    """A metric the run has not measured yet is null in ``summary.json``: a run
+    ending before the impact lost its summary (``float(None)``), and one ending
+    before the run-up gave it a time of 0 s."""
+    import json
+
+    from parsph.cli import main
+
+    for t_end, impact in (("0.005", False), ("0.5", True)):
+        out = tmp_path / t_end
+        sets = ["--set", f"params.t_end={t_end}", "--set", "params.soil_spacing=8"]
+        assert main(["run", "lituya", "--out", str(out), "--quiet", *sets]) == 0
+        m = json.loads((out / "summary.json").read_text())["metrics"]
+        assert (m["impact_velocity_mps"] is not None) == impact
+        assert (m["t_max_wave_s"] is not None) == impact
+        assert m["runup_m"] is None and m["t_runup_s"] is None
+
+
 def test_generation_phase_is_stable_and_conservative_at_half_resolution():
     """First 12 s after impact (the wave at its highest): finite, positive, exact volume,
     energy never above its running minimum."""

@@ -666,6 +666,37 @@ def test_still_water_stays_still_where_open_lines_cross_its_banks():
     assert np.abs(sim.water.v).max() <= 1e-9
 
 
+def test_still_water_over_soil_stays_still_at_an_open_line():
+    """Still water 2 m deep over 2 m of soil at rest, closed by walls and one open line:
+    both stay at rest, and the surface the outputs report is the model's.  The water
+    was seeded, and its surface reported, on the soil without the soil's buffer across
+    the line (2.25 m deep next to it, over 1.75 m of soil, where the rates see 2 m):
+    still water moved at up to 0.076 m/s in 5 s and its surface was 0.07 m off (20 m x 8 m)."""
+    d = {
+        "scene": {"name": "soil-open", "dim": 2, "t_end": 1.0},
+        "terrain": {"extent": [[0.0, 8.0], [0.0, 4.0]], "expr": "0*x"},
+        "soil": {
+            "spacing": 0.25,
+            "rheology": {"law": "coulomb", "delta": 30.0},
+            "regions": [{"kind": "all", "depth": 2.0}],
+        },
+        "water": {"spacing": 0.4, "regions": [{"kind": "all", "level": 4.0}]},
+        "walls": [
+            {"points": [[0.0, 0.0], [8.0, 0.0]]},
+            {"points": [[8.0, 4.0], [0.0, 4.0], [0.0, 0.0]]},
+        ],
+        "open": [{"points": [[8.0, 0.0], [8.0, 4.0]], "level": 4.0}],
+    }
+    sim = Simulation(scene_from_dict(d))
+    assert np.abs(sim.surface("water") - 4.0).max() <= 1e-9
+    while sim.t < 1.0:
+        sim.step(1.0)
+    assert np.abs(sim.water.v).max() <= 1e-9 and np.abs(sim.soil.v).max() <= 1e-9
+    assert np.abs(sim.surface("water") - 4.0).max() <= 1e-9
+    gauges = sim.sample(np.array([[7.8, 2.2], [4.2, 2.2]]), "water")[:, 0]
+    assert np.abs(gauges - 4.0).max() <= 1e-9
+
+
 def test_an_inflow_across_banks_keeps_one_level_along_its_line():
     """An inflow line across the banked channel, its depth the still water's at the
     middle (4 m) and no discharge forced: the water stays at rest.  One depth all along

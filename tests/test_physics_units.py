@@ -232,6 +232,12 @@ def test_artificial_viscosity_only_takes_energy_out():
     assert float(p.sum()) < -0.1 * scale
     none = powers(sim, full, rates_without(sim, {}))["water"]
     assert np.all(none == 0.0)
+    # the bulk switch reaches the rates: the simulation reads it from its numerics
+    # (it was fixed at set-up, and the budget's bulk power was always exactly 0)
+    assert sim.bulk
+    p_bulk = powers(sim, full, rates_without(sim, TERMS["bulk"]))["water"]
+    assert float(np.abs(p_bulk).max()) > 1e-3 * scale
+    assert sim.bulk  # switched back
 
 
 def _surface_gradient(x, h, V, l, bed_slope):

@@ -250,6 +250,17 @@ def test_soil_scene_round_trips_and_validates():
     bad["soil"]["rheology"] = {"law": "colomb"}
     with pytest.raises(SceneError, match="did you mean 'coulomb'"):
         scene_from_dict(bad)
+    # the pore pressure reduces the normal stress of the frictional laws only: set for
+    # a viscous law it did nothing (a bingham scene's scene.toml round-trips without it)
+    for law, params in (("newtonian", {"mu": 5.0}), ("bingham", {"tau_y": 1e3, "mu": 50.0})):
+        bad["soil"]["rheology"] = {"law": law, **params, "pore_pressure": 0.3}
+        with pytest.raises(SceneError, match=rf"pore_pressure.*not used by the '{law}'"):
+            scene_from_dict(bad)
+        del bad["soil"]["rheology"]["pore_pressure"]
+        ok = scene_from_dict(bad)
+        assert scene_from_dict(__import__("tomllib").loads(scene_to_toml(ok))) == ok
+    bad["soil"]["rheology"] = {"law": "voellmy", "mu": 0.2, "xi": 500.0, "pore_pressure": 0.3}
+    assert scene_from_dict(bad).soil.rheology.pore_pressure == 0.3
     bad["soil"]["rheology"] = {}
     bad["soil"]["density"] = 900.0
     with pytest.raises(SceneError, match=r"soil\.density"):
@@ -725,6 +736,44 @@ def _runout(**numerics) -> dict:
         "walls": [{"points": [[-3.0]]}, {"points": [[6.0]]}],
         "numerics": numerics,
     }
+
+
+def test_a_2d_slide_running_away_on_its_floor_fails_instead_of_completing():
+    """A dry 2D Coulomb slide down 30 deg onto a floor 5.8 m below, depth safeguard off:
+    where it stops the soil is squeezed (0.3 m to 40 m deep by 4.3 s) and runs away,
+    112 m/s by 5 s off a drop that gives at most about 11 m/s, while the step never
+    collapses: the run completed.  Now it fails once a particle runs faster than the
+    scene's energy allows (:meth:`Simulation._speed_bound`, 19.5 m/s here), naming the
+    safeguard (which stops the slide cleanly: measured, and
+    ``test_a_dry_slide_piling_up_on_a_flat_floor_needs_the_soil_safeguard`` in 1D)."""
+    from parsph.simulation import Simulation, SimulationError
+
+    d = {
+        "scene": {"name": "floor-2d", "dim": 2, "t_end": 6.0},
+        "terrain": {
+            "extent": [[0.0, 30.0], [0.0, 10.0]],
+            "expr": "max(-0.5773502691896257*x, -0.5773502691896257*10)",
+        },
+        "soil": {
+            "spacing": 0.25,
+            "rheology": {"law": "coulomb", "delta": 20.0},
+            "regions": [
+                {
+                    "kind": "box",
+                    "lo": [2.0, 3.0],
+                    "hi": [8.0, 7.0],
+                    "depth": "0.3*max(0, min(1, (x-2)/1, (8-x)/1, (y-3)/1, (7-y)/1))",
+                }
+            ],
+        },
+    }
+    sim = Simulation(scene_from_dict(d))
+    top = float(sim.elevation(sim.soil.x).max() + sim.soil.h.max())  # at rest: no v0
+    assert sim.speed_bound == pytest.approx(2.0 * np.sqrt(2.0 * 9.81 * (top + 10 / np.sqrt(3))))
+    with pytest.raises(SimulationError, match=r"faster than the scene's energy.*soil_relax"):
+        while sim.t < 6.0:
+            sim.step(6.0)
+    assert 3.5 < sim.t < 5.0
 
 
 def test_a_dry_slide_piling_up_on_a_flat_floor_needs_the_soil_safeguard():

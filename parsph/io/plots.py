@@ -203,7 +203,9 @@ def plot_error_vs_runtime(path: Path, rows: list[dict]) -> Path:
     path : Path
         Output image file.
     rows : list[dict]
-        Each with keys ``scene``, ``wall_s`` and ``error``. Rows with non-positive or
+        Each with keys ``scene``, ``wall_s`` and ``error``, and optionally ``metric``
+        (named in the legend: the errors of different scenes are different
+        quantities, relative errors beside a speed in m/s). Rows with non-positive or
         non-finite values are skipped.
 
     Returns
@@ -213,16 +215,21 @@ def plot_error_vs_runtime(path: Path, rows: list[dict]) -> Path:
     """
     plt = _pyplot()
     groups: dict[str, list[tuple[float, float]]] = {}
+    metric: dict[str, str] = {}
     for row in rows:
         w, e = float(row["wall_s"]), float(row["error"])
         if np.isfinite(w) and np.isfinite(e) and w > 0 and e > 0:
             groups.setdefault(str(row["scene"]), []).append((w, e))
+            if row.get("metric"):
+                metric[str(row["scene"])] = str(row["metric"])
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for scene, pts in groups.items():
         w, e = np.array(sorted(pts)).T
-        ax.loglog(w, e, "o-", label=scene)
+        label = f"{scene}: {metric[scene]}" if scene in metric else scene
+        unit = " [m/s]" if metric.get(scene) == "max_speed" else ""
+        ax.loglog(w, e, "o-", label=label + unit)
     ax.set_xlabel("wall time [s]")
-    ax.set_ylabel("error")
+    ax.set_ylabel("error (the legend's metric; relative unless a unit is given)")
     if groups:
         ax.legend(loc="best", fontsize="small")
     ax.grid(True, which="both", alpha=0.3)

@@ -117,8 +117,12 @@ def read_summary(out_dir: Path) -> dict:
         return json.load(fh)
 
 
-def _metric_value(value: Any) -> float | dict[str, float]:
-    """Normalise a metric: a float or a dict of floats (per layer)."""
+def _metric_value(value: Any) -> float | dict[str, float] | None:
+    """Normalise a metric: a float or a dict of floats (per layer); None (written
+    ``null``, as a non-finite value) for what a run did not measure (the time of a
+    run-up that has not happened yet)."""
+    if value is None:
+        return None
     if isinstance(value, Mapping):
         return {str(k): float(v) for k, v in value.items()}
     return float(value)

@@ -368,11 +368,11 @@ class Lituya(BuiltinScene):
             "impact_velocity_mps": state["impact_speed"],
             "t_impact_s": state["t_impact"],
             "max_wave_height_m": state["wave"][0],
-            "t_max_wave_s": state["wave"][1],
+            "t_max_wave_s": _when(state["wave"]),
             "wave_height_885m_m": state["gauge"][0],
-            "t_wave_885m_s": state["gauge"][1],
+            "t_wave_885m_s": _when(state["gauge"]),
             "runup_m": state["runup"][0],
-            "t_runup_s": state["runup"][1],
+            "t_runup_s": _when(state["runup"]),
             "runup_any_time_m": state.get("runup_any", -math.inf),
             "energy_released_J_per_m": released,
             "kinetic_energy_end_rel": state.get("ke", 0.0) / state["ke_max"]
@@ -391,6 +391,14 @@ class Lituya(BuiltinScene):
             "mass_rel_change": {"max": 1e-12},
         }
         return m, ref
+
+
+def _when(measured: tuple[float, float]) -> float | None:
+    """The time after impact of a measured (value, time) pair; None (null in
+    ``summary.json``) when nothing was measured (value -inf: no run-up yet in a short
+    run) or it was measured before the impact (a time of -inf, not a time)."""
+    value, t = measured
+    return t if math.isfinite(value) and math.isfinite(t) else None
 
 
 class LituyaOpen(Lituya):
