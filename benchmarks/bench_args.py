@@ -87,28 +87,40 @@ def set_threads(n: int) -> int:
     return numba.get_num_threads()
 
 
-def merge_csv(path: Path, rows: list[dict], key: tuple[str, ...]) -> Path:
+def merge_csv(
+    path: Path, rows: list[dict], key: tuple[str, ...], old_defaults: dict | None = None
+) -> Path:
     """Write ``rows`` into the CSV at ``path``, keeping the rows already there whose
     ``key`` columns no new row has: a run of some cases replaces those cases only
     (a run without ``--fine`` keeps the fine grids' rows), and a case run again
-    replaces its row instead of adding a second one.  Floats as ``repr``, as
-    :func:`parsph.io.tables.write_rows_csv`; new rows first in each key's place
-    order, then the old ones kept."""
+    replaces its row instead of adding a second one.  Key values are compared as
+    numbers where they are numbers ('4', '4.0' and 4 are one grid).  ``old_defaults``:
+    the value of a key column that rows written before it existed lack.  The columns
+    are the new rows' then any others the old rows have; floats as ``repr``, None as
+    an empty field, as :func:`parsph.io.tables.write_rows_csv`."""
 
     def text(v) -> str:
-        return repr(float(v)) if isinstance(v, float) else str(v)
+        return "" if v is None else repr(float(v)) if isinstance(v, float) else str(v)
+
+    def same(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return str(v)
 
     new = [{k: text(v) for k, v in r.items()} for r in rows]
-    columns = list(dict.fromkeys(k for r in new for k in r))
     old = []
     if path.exists():
         with path.open(newline="") as f:
-            old = list(csv.DictReader(f))
-    fresh = {tuple(r.get(k, "") for k in key) for r in new}
-    kept = [r for r in old if tuple(r.get(k, "") for k in key) not in fresh]
+            old = [
+                {k: text(v) for k, v in (old_defaults or {}).items()} | r for r in csv.DictReader(f)
+            ]
+    columns = list(dict.fromkeys(k for r in new + old for k in r))
+    fresh = {tuple(same(r.get(k, "")) for k in key) for r in new}
+    kept = [r for r in old if tuple(same(r.get(k, "")) for k in key) not in fresh]
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=columns, restval="")
         w.writeheader()
         w.writerows(new + kept)
     return path

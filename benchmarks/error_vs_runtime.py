@@ -68,9 +68,11 @@ sets the Numba threads (default 1, like ``parsph run``; at most
 
 Expected run time
 -----------------
-``--quick``: about 30 s with the Numba cache warm (add about 10 s of Numba
-compilation when it is cold).  Full benchmark: about 12 minutes on one core of
-the 2-core CI machine beside another run (2026-12-22), 2.5 of them for
+``--quick``: about 1.5 minutes with the Numba cache warm (the sum of the full
+run's rows it runs; its warm-up runs each scene whole at its coarsest
+spacing; add about 10 s of Numba compilation when the cache is cold).  Full
+benchmark: 5.5 to 7 minutes on one core of the 2-core CI machine with nothing
+else running (2026-12-24), 2 to 2.5 of them for
 ``bouchut-lake-wave`` at 0.0025 m; the finest spacing of each scene dominates
 (``dam-break-wet`` at 0.01 m and ``bouchut-lake`` at 0.00165 m most), as the
 cost grows like spacing^-2 in 1D and spacing^-3 in 2D.

@@ -29,7 +29,7 @@ released.  Also the deepest soil column, where the non-hyperbolic impact zone
 shows.
 
 Writes ``fv_lituya.csv`` in ``--out`` (default ``benchmarks/results``); a grid
-run again (same cell, order, drag and pore rule) replaces its row.
+run again (same cell, order, drag, pore rule and ``--t-after``) replaces its row.
 
     python benchmarks/fv_lituya.py [--grids 4,2,1,0.5] [--order 2] [--drag 0.0016]
         [--t-after 40] [--nopore] [--checks]
@@ -162,6 +162,7 @@ def run(
         "order": order,
         "drag": drag,
         "pore": pore,
+        "t_after_s": t_after,
         "impact_velocity_mps": impact,
         "max_wave_height_m": wave[0],
         "t_max_wave_s": wave[1],
@@ -196,7 +197,7 @@ def main() -> None:
     ap.add_argument(
         "--grids",
         type=positive_floats,
-        default=[4, 2, 1, 0.5],
+        default="4,2,1,0.5",
         help="cell sizes, m (0.125 m: 5 min)",
     )
     ap.add_argument("--order", type=int, default=2, choices=(1, 2))
@@ -221,8 +222,9 @@ def main() -> None:
             f"{r['wave_height_885m_m']:7.1f} {r['runup_m']:7.1f} {r['soil_depth_max_m']:7.0f} "
             f"{r['wall_s']:7.1f}"
         )
-    key = ("dx_m", "order", "drag", "pore")
-    print(f"wrote {merge_csv(a.out / 'fv_lituya.csv', rows, key)}")
+    # rows written before t_after_s was a column ran to the default 40 s
+    key = ("dx_m", "order", "drag", "pore", "t_after_s")
+    print(f"wrote {merge_csv(a.out / 'fv_lituya.csv', rows, key, {'t_after_s': 40.0})}")
 
 
 if __name__ == "__main__":

@@ -129,11 +129,12 @@ def _number(value) -> float:
 def write_csv(path: Path, rows: list[dict]) -> None:
     """Merge ``rows`` into the CSV at ``path`` (:func:`merge_rows`) and write it."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    rows = merge_rows(path, rows)
+    merged = merge_rows(path, rows)
+    columns = list(dict.fromkeys(k for r in rows + merged for k in r))  # the new rows' order
     with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w = csv.DictWriter(f, fieldnames=columns, restval="")
         w.writeheader()
-        w.writerows(rows)
+        w.writerows(merged)
 
 
 def main(argv=None) -> int:

@@ -750,9 +750,14 @@ def _parse_rheology(st: Mapping) -> Rheology:
         if key in ("law", "bingham"):
             continue
         path = f"soil.rheology.{key}"
-        if key not in RHEOLOGY_PARAMS[law] + (("pore_pressure",) if law in PORE_LAWS else ()):
-            # newtonian and bingham do not depend on the normal stress that the
-            # pore pressure reduces: a ratio set for them did nothing
+        if key == "pore_pressure" and law not in PORE_LAWS:
+            # newtonian and bingham do not depend on the normal stress that the pore
+            # pressure reduces: a ratio set for them did nothing.  0, the default, is
+            # what scene.toml files written before 2026-12-24 hold for them
+            if _float(rt[key], path) != 0.0:
+                raise SceneError(path, f"not used by the '{law}' rheology")
+            continue
+        if key not in RHEOLOGY_PARAMS[law] + ("pore_pressure",):
             raise SceneError(path, f"not used by the '{law}' rheology")
         kw[key] = _float(rt[key], path)
     for key in RHEOLOGY_PARAMS[law]:

@@ -122,38 +122,62 @@ class Work:
         return out
 
 
-def _dry_side_of_loop(pts: np.ndarray, x: np.ndarray) -> int:
-    """Index of a point of ``x`` (n, 2) on the dry side of the closed polyline ``pts``
-    (its last point its first), -1 if none or if the line is open.  The fluid is on
-    the left of each segment: inside a counter-clockwise loop (positive shoelace
-    area), outside a clockwise one.  Inside by the even-odd rule (a ray towards +x);
-    a point on the line (to 1e-9 of the loop's size) is on neither side.  Each
-    segment looks only at the points in its band of y (sorted once)."""
-    if len(pts) < 4 or not np.array_equal(pts[0], pts[-1]) or len(x) == 0:
-        return -1
-    a, b = pts[:-1], pts[1:]
-    area = 0.5 * float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
+def _inside_loop(pts: np.ndarray, x: np.ndarray, order: np.ndarray, ys: np.ndarray):
+    """Which points of ``x`` (n, 2) lie inside the closed polyline ``pts`` (even-odd
+    rule, a ray towards +x) and which on it (to 1e-9 of its size), as two index arrays
+    into ``x``.  ``order`` sorts ``x`` by y and ``ys`` is ``x[order, 1]``: each loop
+    looks only at the points in its bounding box, each segment at those in its band
+    of y."""
     tol = 1e-9 * float(np.ptp(pts, axis=0).max())
-    order = np.argsort(x[:, 1], kind="stable")
-    ys = x[order, 1]
-    inside = np.zeros(len(x), bool)
-    on_line = np.zeros(len(x), bool)
-    for (x0, y0), (x1, y1) in zip(a, b):
-        lo, hi = (
-            np.searchsorted(ys, min(y0, y1) - tol),
-            np.searchsorted(ys, max(y0, y1) + tol, "right"),
-        )
-        idx = order[lo:hi]
-        px, py = x[idx, 0], x[idx, 1]
+    (x_lo, y_lo), (x_hi, y_hi) = pts.min(axis=0) - tol, pts.max(axis=0) + tol
+    band = order[np.searchsorted(ys, y_lo) : np.searchsorted(ys, y_hi, "right")]
+    box = band[(x[band, 0] >= x_lo) & (x[band, 0] <= x_hi)]  # still sorted by y
+    by = x[box, 1]
+    inside = np.zeros(len(box), bool)
+    on_line = np.zeros(len(box), bool)
+    for (x0, y0), (x1, y1) in zip(pts[:-1], pts[1:]):
+        lo = np.searchsorted(by, min(y0, y1) - tol)
+        hi = np.searchsorted(by, max(y0, y1) + tol, "right")
+        px, py = x[box[lo:hi], 0], by[lo:hi]
         crosses = (y0 > py) != (y1 > py)
         with np.errstate(divide="ignore", invalid="ignore"):
             xc = x0 + (py - y0) * (x1 - x0) / (y1 - y0)
-        inside[idx] ^= crosses & (px < xc)
+        inside[lo:hi] ^= crosses & (px < xc)
         d = np.array([x1 - x0, y1 - y0])
         t = np.clip(((px - x0) * d[0] + (py - y0) * d[1]) / max(d @ d, 1e-300), 0.0, 1.0)
-        on_line[idx] |= np.hypot(px - x0 - t * d[0], py - y0 - t * d[1]) <= tol
-    dry = (~inside if area > 0.0 else inside) & ~on_line
-    return int(np.argmax(dry)) if dry.any() else -1
+        on_line[lo:hi] |= np.hypot(px - x0 - t * d[0], py - y0 - t * d[1]) <= tol
+    return box[inside & ~on_line], box[on_line]
+
+
+def _dry_side_of_closed_walls(walls, x: np.ndarray) -> tuple[int, int, bool] | None:
+    """A point of ``x`` (n, 2) on the dry side of the scene's closed walls (a wall whose
+    last point is its first), as (wall, point, inside an obstacle), or None.  The
+    fluid is on the left of a wall: inside a loop drawn counter-clockwise (a basin;
+    positive shoelace area), outside one drawn clockwise (an obstacle).  A point is dry
+    inside an obstacle, or, when the scene has basins, outside all of them (two basins
+    side by side each hold their own water).  A point on a wall is on neither side."""
+    loops = []
+    for k, wall in enumerate(walls):
+        pts = np.asarray(wall.points, float)
+        if len(pts) >= 4 and np.array_equal(pts[0], pts[-1]):
+            a, b = pts[:-1], pts[1:]
+            loops.append((k, pts, float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))))
+    if not loops or len(x) == 0:
+        return None
+    order = np.argsort(x[:, 1], kind="stable")
+    ys = x[order, 1]
+    in_basin = np.zeros(len(x), bool)
+    basins = [k for k, _, area in loops if area > 0.0]
+    for k, pts, area in loops:
+        inside, on_line = _inside_loop(pts, x, order, ys)
+        if area < 0.0 and len(inside):
+            return k, int(inside.min()), True
+        if area > 0.0:
+            in_basin[inside] = True
+        in_basin[on_line] = True
+    if basins and not in_basin.all():
+        return basins[0], int(np.argmin(in_basin)), False
+    return None
 
 
 class _SoilTop:
@@ -230,7 +254,7 @@ class Simulation:
             self._check_wall_sides()
         seeds = self.layers.get("soil")
         self.soil_seed_depth = float(seeds.h.max()) if seeds is not None and seeds.n else 0.0
-        self.speed_bound = self._speed_bound()  # from every seeded particle, on every rank
+        self._speed = self._speed_scales()  # from every seeded particle, on every rank
         # every rank seeded every particle (same gids everywhere); keep this rank's share
         self._distribute()
         self.water = self.layers.get("water")
@@ -332,45 +356,33 @@ class Simulation:
         # a closed wall holds the fluid on one side as a whole: inside a basin drawn
         # counter-clockwise, outside an obstacle drawn clockwise; a region beyond it
         # (farther than a kernel: not caught above) was seeded there and ran apart
-        if self.dim == 2:
-            for k, wall in enumerate(self.scene.walls):
-                i = _dry_side_of_loop(np.asarray(wall.points, float), x)
-                if i >= 0:
-                    at = ", ".join(f"{c:.10g}" for c in x[i])
-                    raise SceneError(
-                        f"walls[{k}].points",
-                        f"this closed wall holds the fluid on its left (inside when its "
-                        f"points run counter-clockwise, outside when clockwise), but a "
-                        f"particle is seeded on its other side, at ({at}): limit the "
-                        "regions to its fluid side",
-                    )
+        dry = _dry_side_of_closed_walls(self.scene.walls, x) if self.dim == 2 else None
+        if dry is not None:
+            k, i, obstacle = dry
+            at = ", ".join(f"{c:.10g}" for c in x[i])
+            where = (
+                "inside this closed wall drawn clockwise (an obstacle: the fluid is outside)"
+                if obstacle
+                else "outside this closed wall drawn counter-clockwise (a basin: the fluid "
+                "is inside) and outside every other such wall"
+            )
+            raise SceneError(
+                f"walls[{k}].points",
+                f"a particle is seeded {where}, at ({at}): limit the regions to the fluid "
+                "side of the closed walls",
+            )
 
-    def _speed_bound(self) -> float:
-        """The largest speed a particle can reach without the run having gone unstable
-        (m/s): twice the speed of a fall from the highest surface the scene starts with
-        to its lowest ground, plus the fastest seeded particle,
-
-        .. math::
-
-            v_{max} = 2 \\sqrt{2 g (z_{top} - z_{bot})} + \\max_i |v_i(0)|.
-
-        Energy bounds a parcel's speed by :math:`\\sqrt{2 g \\Delta z}`; the pressure
-        drives a front beyond it (Ritter's dam break runs at :math:`2 \\sqrt{g h_0}`,
-        :math:`\\sqrt 2` times the fall from its surface), and the factor 2 leaves room
-        above that.  :math:`z_{top}` is the highest ground under a seeded particle plus
-        the deepest particle of each layer, or an open line's highest level;
-        :math:`z_{bot}` the lowest ground on a lattice of the extent (4097 points in 1D,
-        257 x 257 in 2D).  A scene with an inflow has no bound (inf): the inflow brings
-        in the speed of its discharge.  Computed from the seeded state, before the
-        particles are shared out, so every rank and every restart has the same bound.
-        A dry slide coming to rest on a floor with its depth safeguard off gained
-        energy without limit (112 m/s off a 5.8 m drop) and the run completed.
-        """
-        if self.scene.inflow:
-            return math.inf
+    def _speed_scales(self) -> tuple[float, float, float]:
+        """What :meth:`speed_bound` is made of, from the seeded state: the highest
+        surface the scene starts with (the highest ground under a seeded particle plus
+        the deepest particle of each layer, or an open line's highest level), the
+        lowest ground on a lattice of the extent (4097 points in 1D, 257 x 257 in 2D)
+        and the fastest seeded particle.  Computed before the particles are shared
+        out, so every rank and every restart has the same; (inf, -inf, inf) with an
+        inflow (it brings in the speed of its discharge): no bound."""
         seeded = [lay for lay in self.layers.values() if lay.n]
-        if not seeded:
-            return math.inf
+        if self.scene.inflow or not seeded:
+            return math.inf, -math.inf, math.inf
         ground = max(float(self.terrain.elevation(lay.x).max()) for lay in seeded)
         levels = [
             max(lv for _, lv in o.level) if isinstance(o.level, tuple) else float(o.level)
@@ -380,9 +392,33 @@ class Simulation:
         axes = [np.linspace(lo, hi, 4097 if self.dim == 1 else 257) for lo, hi in self.extent]
         lattice = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
         z = self.terrain.elevation(lattice)
-        z_bot = float(np.min(z[np.isfinite(z)], initial=ground))
-        v0 = max(float(np.sqrt(np.max(np.sum(lay.v**2, axis=1)))) for lay in seeded)
-        return 2.0 * math.sqrt(2.0 * self.g * max(z_top - z_bot, 0.0)) + v0
+        z_low = float(np.min(z[np.isfinite(z)], initial=ground))
+        with np.errstate(over="ignore"):  # a seeded speed beyond 1e154 m/s: no bound
+            v0 = max(float(np.sqrt(np.max(np.sum(lay.v**2, axis=1)))) for lay in seeded)
+        return z_top, z_low, v0
+
+    def speed_bound(self, z_low: float = math.inf) -> float:
+        """The largest speed a particle can reach without the run having gone unstable
+        (m/s): twice the speed of a fall from the highest surface the scene starts with
+        to the lowest ground, plus the fastest seeded particle (:meth:`_speed_scales`),
+
+        .. math::
+
+            v_{max} = 2 \\sqrt{2 g (z_{top} - z_{low})} + \\max_i |v_i(0)|.
+
+        ``z_low``: the lowest ground under a particle beyond the extent now (the
+        lattice's lowest point when that is lower): a particle beyond the extent of an
+        expression terrain falls on below it (``sliding-layer`` past 24 s).  A parcel with no
+        pressure behind it reaches :math:`\\sqrt{2 g \\Delta z}` at most; on a flat bed
+        the pressure drives a dam break's front to :math:`2 \\sqrt{g h_0}`,
+        :math:`\\sqrt 2` times the fall from its surface, and the factor 2 leaves room
+        above that.  A dry slide coming to rest on a floor with its depth safeguard
+        off gained energy without limit (112 m/s off a 5.8 m drop) and the run
+        completed; :meth:`step` now fails above this speed.
+        """
+        z_top, z_lattice, v0 = self._speed
+        drop = max(z_top - min(z_lattice, z_low), 0.0)
+        return 2.0 * math.sqrt(2.0 * self.g * drop) + v0
 
     def _squeezed_soil_hint(self) -> str:
         """What to try when the step collapses with the soil piled up and its depth
@@ -1119,17 +1155,7 @@ class Simulation:
         for name, (x1, v1, h1) in s1.items():
             self._check(name, x1, v1, h1, s0[name][0])
         self._raise_pending()
-        fast = self.seam.max(
-            max((float(np.max(np.sum(v1**2, axis=1), initial=0.0)) for _, v1, _ in s1.values()))
-        )
-        if fast > self.speed_bound**2:  # a speed energy cannot give: unstable (global)
-            raise SimulationError(
-                f"a particle runs at {math.sqrt(fast):.3g} m/s at t={self.t:.6g} s, faster "
-                f"than the scene's energy allows ({self.speed_bound:.3g} m/s: twice the "
-                "speed of a fall from its highest surface to its lowest ground, plus its "
-                f"fastest start): the run has gone unstable{self._squeezed_soil_hint()}",
-                {"term": "speed"},
-            )
+        self._check_speed(s1, self.t + dt)
         if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
             raise SimulationError(
                 f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
@@ -1148,6 +1174,34 @@ class Simulation:
         if t_stop is None or self.t < t_stop:
             self.dt_min = min(self.dt_min, dt)
         return dt
+
+    def _check_speed(self, state: dict, t: float) -> None:
+        """Raise when a particle of ``state`` runs faster than :meth:`speed_bound`
+        allows at the lowest ground under a particle now (collective: one reduction
+        of the largest speed and the lowest ground)."""
+        if self._speed[0] == math.inf:
+            return
+        local = np.array([0.0, -math.inf])
+        lo, hi = self.origin, np.array([b for _, b in self.extent], float)
+        for x, v, _ in state.values():
+            if len(x):
+                with np.errstate(over="ignore"):  # overflow: inf, above any bound
+                    local[0] = max(local[0], float(np.max(np.sum(v * v, axis=1))))
+                # within the extent the lattice's lowest ground holds; the terrain is
+                # looked up only beyond it (an elevation per step cost up to 40 %)
+                out = np.any((x < lo) | (x > hi), axis=1)
+                if out.any():
+                    local[1] = max(local[1], -float(np.min(self.elevation_past_edge(x[out]))))
+        fast2, low = self.seam.max_array(local)
+        bound = self.speed_bound(-low)
+        if fast2 > bound * bound:  # a speed energy cannot give: unstable
+            raise SimulationError(
+                f"a particle runs at {math.sqrt(fast2):.3g} m/s at t={t:.6g} s, faster "
+                f"than the scene's energy allows ({bound:.3g} m/s: twice the speed of a "
+                "fall from its highest surface to its lowest ground, plus its fastest "
+                f"start): the run has gone unstable{self._squeezed_soil_hint()}",
+                {"term": "speed"},
+            )
 
     def _check_on_terrain(self, name: str, x, x_old=None) -> None:
         """Note a particle past the edge of a bounded terrain (a DEM with no wall there)

@@ -43,6 +43,15 @@ def test_a_case_run_again_replaces_its_row_and_the_others_stay(tmp_path):
     got = {(r["variant"], r["dx_m"]): r["x"] for r in rows}
     assert got == {("a", "0.02"): "3.0", ("b", "0.02"): "4.0", ("a", "0.01"): "2.0"}
     assert len(rows) == 3
+    # keys compare as numbers (a default of ints against the CSV's '4.0'); a column
+    # the new rows lack stays in the old ones; None is an empty field; a key column
+    # that older rows lack takes their documented default
+    path.write_text("dx_m,order,extra\n4.0,2,kept\n2.0,2,kept\n")
+    merge_csv(
+        path, [{"dx_m": 4, "order": 2.0, "t": 40.0, "y": None}], ("dx_m", "order", "t"), {"t": 40.0}
+    )
+    rows = _read(path)
+    assert [(r["dx_m"], r["extra"], r["y"]) for r in rows] == [("4", "", ""), ("2.0", "kept", "")]
 
 
 def test_option_types_refuse_what_a_script_cannot_run():

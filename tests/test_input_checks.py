@@ -294,7 +294,8 @@ def test_a_region_beyond_a_closed_wall_is_refused_however_far_from_it():
     """Soil seeded outside a walled basin (drawn counter-clockwise, the fluid inside),
     3 m from its wall: refused, naming the wall.  Within a kernel of the wall this was
     caught (particles on both sides); farther out the region was seeded and ran on
-    its own outside the basin.  Inside an obstacle drawn clockwise the same."""
+    its own outside the basin.  Inside an obstacle drawn clockwise the same; two basins
+    side by side each hold their own."""
     from parsph.simulation import Simulation
 
     basin = [[0.0, 0.0], [30.0, 0.0], [30.0, 10.0], [0.0, 10.0], [0.0, 0.0]]
@@ -321,3 +322,9 @@ def test_a_region_beyond_a_closed_wall_is_refused_however_far_from_it():
     d["soil"]["regions"][0] |= {"lo": [20.5, 4], "hi": [23.5, 6]}
     with pytest.raises(SceneError, match=r"walls\[1\].points.*closed wall"):
         Simulation(scene_from_dict(d))
+    # two basins side by side, each with its own water: both are the fluid's side
+    second = [[32.0, 0.0], [40.0, 0.0], [40.0, 10.0], [32.0, 10.0], [32.0, 0.0]]
+    d["walls"][1] = {"points": second}
+    d["water"]["regions"].append({"kind": "box", "lo": [32, 0], "hi": [40, 10], "level": 1.0})
+    d["soil"]["regions"][0] |= {"lo": [34, 3], "hi": [38, 7]}
+    Simulation(scene_from_dict(d))

@@ -256,9 +256,10 @@ def test_soil_scene_round_trips_and_validates():
         bad["soil"]["rheology"] = {"law": law, **params, "pore_pressure": 0.3}
         with pytest.raises(SceneError, match=rf"pore_pressure.*not used by the '{law}'"):
             scene_from_dict(bad)
-        del bad["soil"]["rheology"]["pore_pressure"]
+        bad["soil"]["rheology"]["pore_pressure"] = 0.0  # what older scene.toml files hold
         ok = scene_from_dict(bad)
         assert scene_from_dict(__import__("tomllib").loads(scene_to_toml(ok))) == ok
+        assert "pore_pressure" not in scene_to_toml(ok)
     bad["soil"]["rheology"] = {"law": "voellmy", "mu": 0.2, "xi": 500.0, "pore_pressure": 0.3}
     assert scene_from_dict(bad).soil.rheology.pore_pressure == 0.3
     bad["soil"]["rheology"] = {}
@@ -743,7 +744,7 @@ def test_a_2d_slide_running_away_on_its_floor_fails_instead_of_completing():
     where it stops the soil is squeezed (0.3 m to 40 m deep by 4.3 s) and runs away,
     112 m/s by 5 s off a drop that gives at most about 11 m/s, while the step never
     collapses: the run completed.  Now it fails once a particle runs faster than the
-    scene's energy allows (:meth:`Simulation._speed_bound`, 19.5 m/s here), naming the
+    scene's energy allows (:meth:`Simulation.speed_bound`, 19.5 m/s here), naming the
     safeguard (which stops the slide cleanly: measured, and
     ``test_a_dry_slide_piling_up_on_a_flat_floor_needs_the_soil_safeguard`` in 1D)."""
     from parsph.simulation import Simulation, SimulationError
@@ -769,11 +770,34 @@ def test_a_2d_slide_running_away_on_its_floor_fails_instead_of_completing():
     }
     sim = Simulation(scene_from_dict(d))
     top = float(sim.elevation(sim.soil.x).max() + sim.soil.h.max())  # at rest: no v0
-    assert sim.speed_bound == pytest.approx(2.0 * np.sqrt(2.0 * 9.81 * (top + 10 / np.sqrt(3))))
+    assert sim.speed_bound() == pytest.approx(2.0 * np.sqrt(2.0 * 9.81 * (top + 10 / np.sqrt(3))))
     with pytest.raises(SimulationError, match=r"faster than the scene's energy.*soil_relax"):
         while sim.t < 6.0:
             sim.step(6.0)
     assert 3.5 < sim.t < 5.0
+
+
+def test_a_layer_sliding_on_beyond_the_extent_keeps_within_the_speed_bound():
+    """``sliding-layer`` at its exact state after 25 s: 490 m beyond the extent of its
+    expression terrain, faster (39.2 m/s) than the fall to the extent's lowest ground
+    allows (37.2 m/s).  The bound counts the ground under the particles now, so the
+    step runs (it failed when the bound took the extent's lowest ground only)."""
+    import math
+
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    sim = Simulation(
+        resolve("sliding-layer", {"params.t_end": "30", "params.spacing": "0.1"}).scene
+    )
+    th, t = math.radians(30.0), 25.0
+    a = 9.81 * (math.sin(th) - math.cos(th) * math.tan(math.radians(20.0)))
+    assert sim.speed_bound() < a * t * math.cos(th)
+    sim.soil.x[:, 0] += 0.5 * a * t**2 * math.cos(th)
+    sim.soil.v[:, 0] = a * t * math.cos(th)
+    sim.t = t
+    sim.step(30.0)
+    assert np.abs(sim.soil.v).max() < sim.speed_bound(float(sim.elevation(sim.soil.x).min()))
 
 
 def test_a_dry_slide_piling_up_on_a_flat_floor_needs_the_soil_safeguard():
