@@ -248,7 +248,9 @@ def _run(args) -> int:
                 raise CheckpointError(f"no checkpoint in {args.checkpoint}")
             resolved = resolve_checkpoint(restart, args.until)
             out = args.out or run_folder(restart.path)
-            remove = _check_restart_folder(out, restart, args.overwrite, seam.is_root)
+            remove = _check_restart_folder(
+                out, restart, args.overwrite, resolved.scene.t_end, seam.is_root
+            )
         else:
             resolved = resolve(args.scene, parse_set_args(args.sets))
             out = args.out or Path("runs") / resolved.scene.name
@@ -285,6 +287,9 @@ def _run(args) -> int:
                     return 0
                 if restart is not None:
                     resolved = resolve_checkpoint(restart, resolved.scene.t_end, "scene.t_end")
+                    remove = _check_restart_folder(
+                        out, restart, args.overwrite, resolved.scene.t_end, seam.is_root
+                    )
                 else:
                     # the folder's scene.toml read once: the same scene (an attempt at
                     # this run) starts again, another one is named
@@ -426,14 +431,19 @@ def _check_fresh_folder(
     return run_outputs(out) if overwrite and found else []
 
 
-def _check_restart_folder(out: Path, ck, overwrite: bool, warn: bool = True) -> list[Path]:
-    """``parsph restart`` into ``out``; what to remove first.  Into the checkpoint's own
-    run folder no good checkpoint of a later step may be there (the run would go on
-    beside another future of itself); ``overwrite`` removes them, and the snapshots and
-    VTK frames written after the checkpoint, from that future.  A later checkpoint that
-    does not verify is skipped (the restart goes on from the newest good one and leaves
-    it be; ``warn``: say so).  Into another folder, that must not hold an earlier run;
-    ``overwrite`` removes it."""
+def _check_restart_folder(
+    out: Path, ck, overwrite: bool, t_end: float, warn: bool = True
+) -> list[Path]:
+    """``parsph restart`` (or ``run --resume``) into ``out``, to ``t_end``; what to
+    remove first.  Into the checkpoint's own run folder no good checkpoint of a later
+    step may be there (the run would go on beside another future of itself), nor an
+    output written after the checkpoint at a time past ``t_end`` (a snapshot, a VTK
+    frame, ``failure.h5``: the restart would not write it again, and the folder would
+    hold two runs); ``overwrite`` removes them, and every snapshot and VTK frame written
+    after the checkpoint.  Those at ``t_end`` or before are left: the restart writes
+    them again, bit for bit.  A later checkpoint that does not verify is skipped (the
+    restart goes on from the newest good one and leaves it be; ``warn``: say so).  Into
+    another folder, that must not hold an earlier run; ``overwrite`` removes it."""
     from parsph.io.checkpoint import (
         CheckpointError,
         checkpoint_step,
@@ -459,6 +469,8 @@ def _check_restart_folder(out: Path, ck, overwrite: bool, warn: bool = True) -> 
                     )
                 continue
             later.append(p)
+    after = _outputs_after(Path(out), int(ck.run["snap_index"]), ck.t)
+    past = [(p, t) for p, t in after if t > t_end]
     if later and not overwrite:
         raise SceneError(
             "--out",
@@ -466,17 +478,56 @@ def _check_restart_folder(out: Path, ck, overwrite: bool, warn: bool = True) -> 
             f"to {later[-1].name}): restart into another --out, or --overwrite to "
             "delete them",
         )
-    return later + (_later_frames(Path(out), int(ck.run["snap_index"])) if later else [])
+    if past and not overwrite:
+        names = ", ".join(p.relative_to(out).as_posix() for p, _ in past[:3])
+        more = f" and {len(past) - 3} more" if len(past) > 3 else ""
+        raise SceneError(
+            "--out",
+            f"{out} holds output written after {ck.path.name} up to t = "
+            f"{max(t for _, t in past):.6g} s, past this run's end, {t_end:.6g} s "
+            f"({names}{more}): restart into another --out, or --overwrite to delete it",
+        )
+    return later + [p for p, _ in after] if (later or past) else []
 
 
-def _later_frames(out: Path, first: int) -> list[Path]:
-    """The snapshots and VTK frames in run folder ``out`` of index ``first`` or later."""
+def _outputs_after(out: Path, first: int, t0: float) -> list[tuple[Path, float]]:
+    """The outputs in run folder ``out`` written after a checkpoint at ``t0`` whose
+    next snapshot index was ``first``, each with its simulated time: the snapshots and
+    VTK frames of index ``first`` or later, and ``failure.h5`` if later than ``t0``.  A
+    frame's time is its snapshot's, else its ``.pvd`` entry's, else unknown (inf)."""
+    import xml.etree.ElementTree as ET
+
+    import h5py
+
+    def time_of(path: Path) -> float:
+        try:
+            with h5py.File(path, "r") as f:
+                return float(f.attrs["t"])
+        except (OSError, KeyError, ValueError):
+            return math.inf
+
+    listed = {}
+    for pvd in out.glob("particles_*.pvd"):
+        try:
+            for ds in ET.parse(pvd).iter("DataSet"):
+                listed[ds.get("file")] = float(ds.get("timestep"))
+        except (OSError, ET.ParseError, TypeError, ValueError):
+            continue
     found = []
-    for pattern in ("snapshots/snap_*.h5", "vtk/particles_*.vtp"):
-        for p in sorted(out.glob(pattern)):
-            index = p.stem.rsplit("_", 1)[-1].split(".")[0]
-            if index.isdigit() and int(index) >= first:
-                found.append(p)
+    snaps = {}
+    for p in sorted(out.glob("snapshots/snap_*.h5")):
+        index = p.stem.rsplit("_", 1)[-1]
+        if index.isdigit() and int(index) >= first:
+            snaps[int(index)] = time_of(p)
+            found.append((p, snaps[int(index)]))
+    for p in sorted(out.glob("vtk/particles_*.vtp")):
+        index = p.stem.rsplit("_", 1)[-1]
+        if index.isdigit() and int(index) >= first:
+            t = snaps.get(int(index), listed.get(p.relative_to(out).as_posix(), math.inf))
+            found.append((p, t))
+    failure = out / "failure.h5"
+    if failure.exists() and time_of(failure) > t0:
+        found.append((failure, time_of(failure)))
     return found
 
 

@@ -385,6 +385,30 @@ def _gauge_record(rec) -> dict | None:
     }
 
 
+def _copy_snapshots(source: Path, out_dir: Path, count: int) -> None:
+    """Into a restart's own ``out_dir``, the snapshots ``0 .. count-1`` written before
+    the checkpoint, from the folder of the run that wrote them, so that the folder
+    holds the whole run (as the gauges, the maxima and the VTK series do); a warning
+    names those found in neither."""
+    import shutil
+
+    if source.resolve() == out_dir.resolve():
+        return
+    missing = []
+    for i in range(count):
+        name = f"snapshots/snap_{i:05d}.h5"
+        if not (out_dir / name).exists() and (source / name).exists():
+            shutil.copy2(source / name, out_dir / name)
+        if not (out_dir / name).exists():
+            missing.append(name)
+    if missing:
+        print(
+            f"parsph: warning: {len(missing)} snapshot(s) of the run before the restart "
+            f"are in neither {source} nor {out_dir} (first: {missing[0]})",
+            file=sys.stderr,
+        )
+
+
 def run(
     resolved: Resolved,
     out_dir: Path,
@@ -529,6 +553,8 @@ def run(
         wall_before, segments = rr["wall_s"], rr["segments"] + 1
         if rec is not None and rr["gauges"] is not None:
             rec = GaugeRecorder.from_state(rr["gauges"])
+        if root and out.hdf5:
+            _copy_snapshots(run_folder(restart.path), out_dir, snap_index)
         if vtk is not None and rr["vtk"] is not None:
             source = run_folder(restart.path)
             missing = vtk.restore(rr["vtk"], source=source)

@@ -1271,7 +1271,7 @@ class Simulation:
     def sample(self, points: np.ndarray, name: str | None = None) -> np.ndarray:
         """Shepard interpolation of (eta, h, v...) of a layer at ``points``; NaN where dry
         (no particle's kernel reaches the point, or the surface found there is not above
-        the ground).
+        the ground: for the water over soil, the soil's summation top).
 
         .. math::  f(x) = \\sum_j A_j f_j W(x - x_j, l_j) / \\sum_j A_j W(x - x_j, l_j)
 
@@ -1303,8 +1303,13 @@ class Simulation:
                 out[g] = wts @ vals[js] / wts.sum()
         # dry where the interpolated surface does not stand above the ground at the
         # point: a gauge on a bank within a kernel of the shoreline read its water (eta
-        # 340 m and a depth of 4.7 m on ground at 342 m)
-        out[self.elevation_clamped(pts) >= out[:, 0]] = np.nan
+        # 340 m and a depth of 4.7 m on ground at 342 m).  The water's ground is the
+        # soil's top: on a deposit beside the shoreline a gauge read 0.43 m over a soil
+        # top at 0.44 m (bouchut-lake)
+        ground = self.elevation_clamped(pts)
+        if name == "water" and self.soil is not None:
+            ground = ground + self.soil_depth_at(pts, self._soil_sources())
+        out[ground >= out[:, 0]] = np.nan
         return self.seam.pick(out, mine)
 
     def _sample_sources(self, name: str):
@@ -1375,10 +1380,19 @@ class Simulation:
     def _surface(self, name: str, under: bool) -> np.ndarray:
         lay = self.layers[name]
         top = lay.h + self.elevation(lay.x)
-        if under:  # the soil as the rates see it, its buffers across open lines too
-            ws = self.sources("soil", self.soil.x, self.soil.v, self.soil.h, open_ghosts=True)
-            top = top + self.soil_depth_at(lay.x, ws)
+        if under:
+            top = top + self.soil_depth_at(lay.x, self._soil_sources())
         return top
+
+    def _soil_sources(self) -> Work:
+        """The soil as the rates see it, with its buffers across open lines: what the
+        water's surface and ground are summed from.  Collective; once per state."""
+        s = self.soil
+        return self._reuse(
+            "sources/soil",
+            (s.gid, s.x, s.v, s.h, s.V),
+            lambda: self.sources("soil", s.x, s.v, s.h, open_ghosts=True),
+        )
 
     # ------------------------------------------------------------------ output
     def gathered(self, name: str) -> dict | None:

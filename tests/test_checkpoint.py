@@ -665,6 +665,36 @@ def test_restart_over_a_later_future_removes_its_snapshots(tmp_path):
     assert json.loads((out / "summary.json").read_text())["t_end"] == 0.2
 
 
+def test_restart_to_an_earlier_end_than_the_folder_holds_is_refused(tmp_path, capsys):
+    """``parsph restart NEWEST --until T`` into the run's own folder, whose run went on
+    past T after NEWEST: refused, naming that output; ``--overwrite`` removes it, the
+    VTK frames too.  (It ran: the 0.25 s run's folder kept the 0.3 and 0.4 s snapshots
+    of the 0.4 s run, its last snapshot written over the 0.3 s one's index, and frames
+    the ``.pvd`` no longer listed.)  A restart that ends later writes them again."""
+    from parsph.cli import main
+
+    name, sets = DAM
+    out = tmp_path / "r"
+    args = ["run", name, "--out", str(out), "--quiet", "--checkpoint-every-time", "0.2"]
+    args += sum((["--set", f"{k}={v}"] for k, v in sets.items()), ["--set", "output.vtk=true"])
+    assert main(args) == 0
+    ck = list_checkpoints(out)[-1]
+    assert 0.2 <= read_checkpoint(ck).t < 0.25  # the newest: no later checkpoint
+    capsys.readouterr()
+    assert main(["restart", str(ck), "--until", "0.25", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "holds output written after" in err and "snapshots/snap_00003.h5" in err
+    assert len(list((out / "snapshots").glob("snap_*.h5"))) == 5  # nothing removed
+    assert main(["restart", str(ck), "--until", "0.25", "--quiet", "--overwrite"]) == 0
+    times = [float(h5py.File(p, "r").attrs["t"]) for p in sorted(out.glob("snapshots/*.h5"))]
+    assert times == [0.0, 0.1, 0.2, 0.25]
+    frames = sorted(p.name for p in (out / "vtk").glob("*.vtp"))
+    assert frames == [f"particles_water_{i:05d}.vtp" for i in range(4)]
+    assert main(["restart", str(ck), "--quiet"]) == 0  # to 0.4: written again
+    times = [float(h5py.File(p, "r").attrs["t"]) for p in sorted(out.glob("snapshots/*.h5"))]
+    assert times == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-12)
+
+
 def test_resume_of_a_completed_run_whose_checkpoints_are_damaged_does_nothing(tmp_path, capsys):
     """A resubmitted job of a completed run has nothing to do, even if no checkpoint of
     it verifies (it failed: "no valid checkpoint", exit 2)."""

@@ -461,7 +461,8 @@ def test_snapshots_at_multiples_of_output_every(tmp_path):
 
 def test_restart_into_another_folder_carries_the_vtk_series(tmp_path):
     """The new folder's .pvd lists the frames from before the restart too: they are
-    copied from the checkpoint's run, so ParaView opens the whole series there."""
+    copied from the checkpoint's run, so ParaView opens the whole series there; so are
+    the snapshots (the folder's first one was the restart's, ``snap_00002.h5``)."""
     import xml.etree.ElementTree as ET
 
     out, other = tmp_path / "r", tmp_path / "other"
@@ -474,6 +475,11 @@ def test_restart_into_another_folder_carries_the_vtk_series(tmp_path):
     assert listed == [d.get("file") for d in ET.parse(out / "particles_water.pvd").iter("DataSet")]
     for rel in listed:
         assert (other / rel).read_bytes() == (out / rel).read_bytes(), rel
+    snaps = sorted(p.name for p in (out / "snapshots").glob("snap_*.h5"))
+    assert sorted(p.name for p in (other / "snapshots").glob("snap_*.h5")) == snaps
+    for name in snaps:
+        a, b = out / "snapshots" / name, other / "snapshots" / name
+        assert a.read_bytes() == b.read_bytes(), name
 
 
 @pytest.mark.parametrize(

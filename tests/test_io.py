@@ -188,6 +188,25 @@ def test_vtk_series(tmp_path, dim):
     assert np.array_equal(v[:, :dim], w["v"]) and not v[:, dim:].any()
 
 
+@pytest.mark.parametrize("dim", [1, 2])
+def test_vtk_frame_of_an_empty_layer_is_written(tmp_path, dim):
+    """A layer with no particles (a channel before its inflow arrives) gets a frame of
+    no points with its fields: pyvista refused it (``Empty arrays are not allowed``)
+    and ``inflow-channel`` with ``output.vtk`` crashed without its summary."""
+    import pyvista as pv
+
+    series = VtkSeries(tmp_path)
+    fields = {"v": np.zeros((0, dim)), "h": np.zeros(0), "eta": np.zeros(0)}
+    fields["gid"] = np.zeros(0, np.int64)
+    mesh = pv.read(series.add(0.0, "water", np.zeros((0, dim)), fields))
+    assert mesh.n_points == 0
+    assert sorted(mesh.point_data.keys()) == ["eta", "gid", "h", "v"]
+    assert mesh.point_data["v"].shape == (0, 3) and mesh.point_data["gid"].dtype == np.int64
+    w = _layers(5, dim, seed=0)["water"]
+    series.add(1.0, "water", w["x"], {k: w[k] for k in ("gid", "v", "h", "eta")})
+    assert pv.read(tmp_path / "vtk" / "particles_water_00001.vtp").n_points == 5
+
+
 def test_vtk_no_eta_z_zero(tmp_path):
     import pyvista as pv
 

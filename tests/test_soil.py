@@ -129,6 +129,22 @@ def _two_layer_still(drag=0.0, soil_v=0.0):
     }
 
 
+def test_a_gauge_on_a_deposit_above_the_water_reads_dry():
+    """The water's ground at a gauge is the soil's top: a gauge on a deposit standing
+    above the still water, within a kernel of the water's edge, read the water's
+    surface (bouchut-lake: eta 0.428 m and h 0.006 m over a soil top at 0.438 m)."""
+    from parsph.simulation import Simulation
+
+    d = _two_layer_still()
+    d["soil"]["regions"] = [{"kind": "box", "lo": [1.5], "hi": [2.5], "depth": 0.3}]
+    d["water"]["regions"] = [{"kind": "all", "level": 0.2}]
+    sim = Simulation(scene_from_dict(d))
+    assert sim.water.x.max() < 1.5  # the deposit's top (0.45 m) is above the level
+    out = sim.sample(np.array([[1.0], [1.5], [1.52]]))
+    assert out[0, :2] == pytest.approx([0.2, 0.1], abs=1e-12)  # open water
+    assert np.isnan(out[1:]).all()
+
+
 def test_drag_conserves_the_momentum_of_both_layers():
     from parsph.simulation import Simulation
 

@@ -78,6 +78,20 @@ def pad_field(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def _set_point_data(cloud, name: str, values: np.ndarray) -> None:
+    """Set a point-data array; on a cloud of no points (a layer that is empty, such as
+    a channel before its inflow arrives) through VTK itself, since pyvista refuses
+    empty arrays: the frame is written, with the layer's fields, and ParaView reads it."""
+    if len(values):
+        cloud.point_data[name] = values
+        return
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+
+    arr = numpy_to_vtk(values if values.ndim == 2 else values.reshape(0), deep=True)
+    arr.SetName(name)
+    cloud.GetPointData().AddArray(arr)
+
+
 class VtkSeries:
     """Writer for per-layer VTK point-cloud time series.
 
@@ -128,7 +142,7 @@ class VtkSeries:
         path.parent.mkdir(parents=True, exist_ok=True)
         cloud = pv.PolyData(points_3d(x, fields.get("eta")))
         for name, values in fields.items():
-            cloud.point_data[name] = pad_field(values)
+            _set_point_data(cloud, name, pad_field(values))
         tmp = path.with_name(f".{path.stem}.tmp.vtp")
         cloud.save(tmp, binary=True)
         os.replace(tmp, path)
