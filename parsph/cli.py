@@ -307,7 +307,7 @@ def _run(args) -> int:
                     raise SceneError("--out", f"{folder} exists and is not a folder")
                 break
         made = [f for f in (out, *out.parents) if not f.exists()]  # deepest first
-        _prepare_folder(seam, out, remove)
+        _prepare_folder(seam, out, [])  # what --overwrite replaces goes once seeded
     except (SceneError, ValueError, CheckpointError) as err:
         return _error(seam, err)
     if restart is not None and seam.is_root:
@@ -336,6 +336,7 @@ def _run(args) -> int:
             restart=restart,
             stop=stop,
             clock=clock,
+            before_writing=lambda: _prepare_folder(seam, out, remove),
         )
     except (CheckpointError, SceneError) as err:  # SceneError: what only the seeding shows
         if isinstance(err, SceneError) and seam.is_root:  # the scene never started:
@@ -470,7 +471,9 @@ def _check_restart_folder(
                 continue
             later.append(p)
     after = _outputs_after(Path(out), int(ck.run["snap_index"]), ck.t)
-    past = [(p, t) for p, t in after if t > t_end]
+    # past the end by more than rounding (a snapshot at 3 x 0.1 s is at 0.30000000000000004
+    # s); an output of unknown time (NaN) is not: the restart writes its index again
+    past = [(p, t) for p, t in after if t - t_end > 1e-9 * max(abs(t_end), 1e-300)]
     if later and not overwrite:
         raise SceneError(
             "--out",
@@ -494,7 +497,7 @@ def _outputs_after(out: Path, first: int, t0: float) -> list[tuple[Path, float]]
     """The outputs in run folder ``out`` written after a checkpoint at ``t0`` whose
     next snapshot index was ``first``, each with its simulated time: the snapshots and
     VTK frames of index ``first`` or later, and ``failure.h5`` if later than ``t0``.  A
-    frame's time is its snapshot's, else its ``.pvd`` entry's, else unknown (inf)."""
+    frame's time is its snapshot's, else its ``.pvd`` entry's, else unknown (NaN)."""
     import xml.etree.ElementTree as ET
 
     import h5py
@@ -504,7 +507,7 @@ def _outputs_after(out: Path, first: int, t0: float) -> list[tuple[Path, float]]
             with h5py.File(path, "r") as f:
                 return float(f.attrs["t"])
         except (OSError, KeyError, ValueError):
-            return math.inf
+            return math.nan
 
     listed = {}
     for pvd in out.glob("particles_*.pvd"):
@@ -523,7 +526,7 @@ def _outputs_after(out: Path, first: int, t0: float) -> list[tuple[Path, float]]
     for p in sorted(out.glob("vtk/particles_*.vtp")):
         index = p.stem.rsplit("_", 1)[-1]
         if index.isdigit() and int(index) >= first:
-            t = snaps.get(int(index), listed.get(p.relative_to(out).as_posix(), math.inf))
+            t = snaps.get(int(index), listed.get(p.relative_to(out).as_posix(), math.nan))
             found.append((p, t))
     failure = out / "failure.h5"
     if failure.exists() and time_of(failure) > t0:

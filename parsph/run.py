@@ -22,6 +22,7 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -101,7 +102,9 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
         rest = {k: v for k, v in overrides.items() if not k.startswith("params.")}
         p = b.params(parse_overrides(pset))
         _check_companion_overrides(ref, b, p, rest)
-        scene = scene_from_dict(b.scene_dict(p), overrides=rest)
+        d = b.scene_dict(p)
+        scene = scene_from_dict(d, overrides=rest)
+        _check_companion_end(ref, b, p, scene.t_end, d["scene"]["t_end"])
         import dataclasses
 
         scene = dataclasses.replace(scene, source=scene_to_toml(scene))
@@ -141,6 +144,23 @@ def _check_companion_overrides(ref: str, b: BuiltinScene, p: dict, rest: dict) -
                 f"not see this setting; use its params (e.g. params.spacing), or run it "
                 f"without the comparison ({alone})",
             )
+
+
+def _check_companion_end(
+    ref: str, b: BuiltinScene, p: dict, t_end: float, own: float, what: str = "scene.t_end"
+) -> None:
+    """A scene compared with a companion run measures before anything from the
+    companion's own ends (its walls, the reference square of ``reflection-2d``), or
+    from its far end, can reach the gauge: its end time ``own`` is chosen for it.  A
+    later ``scene.t_end`` would compare an echo, silently: refused (an earlier one is
+    a shortened run, its metrics NaN where they need more time)."""
+    runs = [getattr(b, k, lambda p: None)(p) for k in ("companion", "second_companion")]
+    if t_end > own * (1.0 + 1e-12) and any(c is not None for c in runs):
+        raise SceneError(
+            what,
+            f"'{ref}' with these params measures its gauge up to t = {own:.6g} s, before an "
+            f"echo of its comparison run's ends can reach it; {t_end:g} s is later",
+        )
 
 
 def input_files(scene: Scene, base_dir: Path | str | None = None) -> dict[str, Path]:
@@ -305,18 +325,25 @@ def resolve_checkpoint(
     if rec["builtin"] and rec["builtin"] not in scenes:
         raise SceneError("checkpoint", f"built-in scene '{rec['builtin']}' is not in this parsph")
     b = scenes[rec["builtin"]] if rec["builtin"] else BuiltinScene()
+    if until is not None and rec["builtin"]:
+        p = b.params(dict(scene.params))
+        own = b.scene_dict(p)["scene"]["t_end"]
+        _check_companion_end(rec["builtin"], b, p, scene.t_end, own, what)
     return Resolved(scene, b, base_dir, dict(rec["overrides"]))
 
 
 def scene_differences(a: Scene, b: Scene) -> list[str]:
     """The dotted keys of the scene tables in which ``a`` and ``b`` differ, ``t_end``
-    and ``source`` aside (what resuming a run may change)."""
+    and ``source`` aside (what resuming a run may change; a built-in's ``params.t_end``
+    sets only the end time)."""
     import tomllib
 
     from parsph.scene_io import scene_to_toml
 
     def tables(s: Scene) -> dict:
-        return tomllib.loads(scene_to_toml(dataclasses.replace(s, t_end=0.0)))
+        out = tomllib.loads(scene_to_toml(dataclasses.replace(s, t_end=0.0)))
+        out.get("params", {}).pop("t_end", None)  # a built-in's: it sets only the end time
+        return out
 
     def diff(x, y, path: str) -> list[str]:
         if isinstance(x, dict) and isinstance(y, dict):
@@ -420,6 +447,7 @@ def run(
     restart: Checkpoint | None = None,
     stop: StopRequest | None = None,
     clock: WallClock | None = None,
+    before_writing: Callable[[], None] | None = None,
 ) -> dict:
     """Run ``resolved`` to its end time; returns the summary (also written to disk).
 
@@ -445,6 +473,10 @@ def run(
         "checkpointed".
     clock : WallClock, optional
         A wall-time limit: the run stops the same way before it is reached.
+    before_writing : callable, optional
+        Called (on every rank) once the scene is seeded and its checks passed, before
+        anything is written: the CLI removes there what ``--overwrite`` replaces, so
+        that a scene refused at seeding leaves the earlier run as it was.
     """
     from parsph.io import GaugeRecorder, VtkSeries, make_summary, write_summary
     from parsph.io.checkpoint import FOLDER, CheckpointError, write_checkpoint
@@ -461,11 +493,14 @@ def run(
         # every rank holds every particle (replicated seam); a domain decomposition
         # keeps its own share here
         sim.restore_state(restart.simulation, restart.layers)
+    if before_writing is not None:
+        before_writing()
     ck_record = scene_record(resolved)
     root = seam.is_root
     if root:
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "snapshots").mkdir(exist_ok=True)
+        if scene.output.hdf5:
+            (out_dir / "snapshots").mkdir(exist_ok=True)
         (out_dir / "scene.toml").write_text(ck_record["text"])
     out = scene.output
     gauges = [g.position for g in scene.gauges]

@@ -211,6 +211,7 @@ class Simulation:
     ):
         self.scene = scene
         self.seam = seam or SerialSeam()
+        self._stage_x: dict[str, np.ndarray] = {}  # positions rates() was last given
         self.dim = scene.dim
         self.num = scene.numerics.for_dim(scene.dim)
         self.g = water.G
@@ -667,7 +668,7 @@ class Simulation:
         open_ = self.open.get(name) if open_ghosts else None
         if open_ is not None and open_.lines:
             width = max(width, open_.halo_width(reach))
-        halo = self.seam.halo(x, width)
+        halo = self.seam.halo(x, width, self._other_positions(name))
         allf = {k: halo.extend(a) for k, a in own.items()}  # owned, then remote ghosts
         n_local = lay.n + halo.n_remote
         allf["src"] = np.arange(n_local, dtype=np.int64)
@@ -686,6 +687,13 @@ class Simulation:
             allf = {k: np.concatenate([allf[k], ghosts[k]]) for k in allf}
         cells = build_cells(allf["x"], allf["gid"], self.origin, max(reach, 1e-300))
         return Work(n_owned=lay.n, reach=reach, cells=cells, halo=halo, **allf)
+
+    def _other_positions(self, name: str) -> list[np.ndarray]:
+        """This rank's particles of the layers other than ``name``, whose neighbourhoods
+        the layer's ghosts serve too (the water's bed, the soil's load): in the stage
+        :meth:`rates` is evaluating during a step, else where they are."""
+        at = self._stage_x or {other: lay.x for other, lay in self.layers.items()}
+        return [x for other, x in at.items() if other != name and len(x)]
 
     def _open_eta(self, wk: Work) -> None:
         """Surface of the open-boundary ghosts: the boundary state they carry."""
@@ -751,6 +759,13 @@ class Simulation:
         Also leaves the local CFL limit of this state in ``self._dt_local`` and,
         for the soil, which particles are under water in ``self._submerged``.
         """
+        self._stage_x = {name: st[0] for name, st in state.items()}  # the halos' near
+        try:
+            return self._rates(state)
+        finally:
+            self._stage_x = {}
+
+    def _rates(self, state: dict) -> dict:
         # a layer's halo serves the other layer's targets too, and the dry-side points
         # of their edge terms one reach out: both reaches together
         reach = {name: self.reach(name, state[name][2]) for name in self.layers}
@@ -1195,13 +1210,31 @@ class Simulation:
         fast2, low = self.seam.max_array(local)
         bound = self.speed_bound(-low)
         if fast2 > bound * bound:  # a speed energy cannot give: unstable
+            name, gid, pos = self._fastest(state)
+            speed = math.sqrt(fast2)
             raise SimulationError(
-                f"a particle runs at {math.sqrt(fast2):.3g} m/s at t={t:.6g} s, faster "
-                f"than the scene's energy allows ({bound:.3g} m/s: twice the speed of a "
-                "fall from its highest surface to its lowest ground, plus its fastest "
-                f"start): the run has gone unstable{self._squeezed_soil_hint()}",
+                f"{name} particle gid={gid} at ({', '.join(f'{c:.10g}' for c in pos)}) runs "
+                f"at {speed:.4g} m/s at t={t:.6g} s, {speed / bound:.3g} times what the "
+                f"scene's energy allows ({bound:.4g} m/s: twice the speed of a fall from "
+                "its highest surface to its lowest ground, plus its fastest start): the "
+                f"run has gone unstable{self._squeezed_soil_hint()}",
                 {"term": "speed"},
             )
+
+    def _fastest(self, state: dict) -> tuple[str, int, tuple[float, ...]]:
+        """The fastest particle of ``state`` over every rank: (layer, gid, position); of
+        equal speeds the lowest gid.  Collective."""
+        mine = (-1.0, 0, "", ())
+        for name, (x, v, _) in state.items():
+            if len(x):
+                with np.errstate(over="ignore"):
+                    s2 = np.sum(v * v, axis=1)
+                i = int(np.argmax(s2))
+                gid = int(self.layers[name].gid[i])
+                pos = tuple(float(c) for c in np.atleast_1d(x[i]))
+                mine = max(mine, (float(s2[i]), -gid, name, pos))
+        _, neg_gid, name, pos = max(self.seam.allgather(mine))
+        return name, -neg_gid, pos
 
     def _check_on_terrain(self, name: str, x, x_old=None) -> None:
         """Note a particle past the edge of a bounded terrain (a DEM with no wall there)

@@ -693,6 +693,25 @@ def test_restart_to_an_earlier_end_than_the_folder_holds_is_refused(tmp_path, ca
     assert main(["restart", str(ck), "--quiet"]) == 0  # to 0.4: written again
     times = [float(h5py.File(p, "r").attrs["t"]) for p in sorted(out.glob("snapshots/*.h5"))]
     assert times == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-12)
+    assert times[3] > 0.3  # 3 x 0.1
+    for p in (out / "snapshots" / "snap_00004.h5", out / "vtk" / "particles_water_00004.vtp"):
+        p.unlink()  # as if killed just after the 0.3 s output
+    assert main(["restart", str(ck), "--until", "0.3", "--quiet"]) == 0  # rounding is not past
+
+
+def test_resume_with_a_later_params_t_end_continues(tmp_path):
+    """A built-in's ``params.t_end`` sets only its end time: ``--resume`` with a later
+    one continues the run (it was refused as another scene for ``inflow-channel``, whose
+    metrics used it), as ``--set scene.t_end`` does."""
+    from parsph.cli import main
+
+    out = tmp_path / "r"
+    base = ["run", "inflow-channel", "--out", str(out), "--quiet"]
+    base += ["--set", "params.spacing=0.1", "--checkpoint-every-time", "0.5"]
+    assert main([*base, "--set", "params.t_end=1"]) == 0
+    assert main([*base, "--set", "params.t_end=1.5", "--resume"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["t_end"] == 1.5 and summary["segments"] == 2
 
 
 def test_resume_of_a_completed_run_whose_checkpoints_are_damaged_does_nothing(tmp_path, capsys):

@@ -254,6 +254,25 @@ def test_a_run_refuses_a_folder_holding_another_run(tmp_path, capsys):
     assert "spacing = 0.05" in (out / "scene.toml").read_text()
 
 
+def test_overwrite_with_a_scene_refused_at_seeding_keeps_the_earlier_run(tmp_path, capsys):
+    """``--overwrite`` removes the earlier run only once the new scene is seeded: a
+    scene refused there (a wall with water on both sides) left the folder empty."""
+    out = tmp_path / "r"
+    assert main(["run", "dam-break-dry", "--out", str(out), *FAST]) == 0
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    dam = tmp_path / "dam.toml"
+    dam.write_text(
+        '[scene]\nname = "dam"\ndim = 1\nt_end = 0.5\n'
+        '[terrain]\nextent = [[0.0, 10.0]]\nexpr = "0"\n'
+        '[water]\nspacing = 0.1\n[[water.regions]]\nkind = "all"\nlevel = 0.5\n'
+        + "".join(f"[[walls]]\npoints = [[{x}]]\n" for x in (0.0, 10.0, 5.0))
+    )
+    capsys.readouterr()
+    assert main(["run", str(dam), "--out", str(out), "--overwrite", "--quiet"]) == 2
+    assert "walls[2].points" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
 def test_overwrite_leaves_a_folder_of_other_files_alone(tmp_path):
     """--overwrite replaces an earlier run: in a folder that holds none it removes
     nothing (a user's plots, .pvd files, folders named like a run's), and from a run's
@@ -433,6 +452,14 @@ def test_resume_without_a_checkpoint_starts_this_run_again(tmp_path, capsys):
     assert "no checkpoint in" in capsys.readouterr().err
     assert not (out / "snapshots" / "snap_00099.h5").exists()
     assert json.loads((out / "summary.json").read_text())["status"] == "completed"
+
+
+def test_output_hdf5_false_writes_no_snapshots_folder(tmp_path):
+    out = tmp_path / "r"
+    assert (
+        main(["run", "dam-break-dry", "--out", str(out), *FAST, "--set", "output.hdf5=false"]) == 0
+    )
+    assert (out / "summary.json").exists() and not (out / "snapshots").exists()
 
 
 def test_output_gauges_false_writes_no_gauges(tmp_path):

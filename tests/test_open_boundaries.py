@@ -602,6 +602,31 @@ def test_a_bore_run_shortened_before_the_front_arrives_reports_nan():
         assert math.isnan(m["deviation_G1"]) and math.isnan(m["deviation_G2"])
 
 
+def test_inflow_channel_averages_over_the_end_it_ran_to():
+    """The gauge's mean is over the last fifth of the run as it ran: with --set
+    scene.t_end it was over a fifth of params.t_end (30 s), 6 s of a 15 s run, before
+    the flow was steady (discharge 6.1 % off against 1.5 % with params.t_end = 15)."""
+    coarse = {"params.spacing": 0.08}
+    _, a, _ = simulate("inflow-channel", **coarse, **{"scene.t_end": 10})
+    _, b, _ = simulate("inflow-channel", **coarse, **{"params.t_end": 10})
+    assert a == b
+    _, c, _ = simulate("inflow-channel", **coarse, **{"scene.t_end": 0.5})  # not there yet
+    assert math.isnan(c["depth_gauge"]) and math.isnan(c["discharge_gauge"])
+
+
+@pytest.mark.parametrize("scene", ["reflection-1d", "reflection-2d"])
+def test_a_reflection_run_longer_than_its_comparison_allows_is_refused(scene):
+    """Their end times are chosen so that nothing from the comparison run's own ends
+    reaches the gauge: a later scene.t_end compared an echo, silently."""
+    own = resolve(scene).scene.t_end
+    with pytest.raises(SceneError, match="echo of its comparison run"):
+        resolve(scene, {"scene.t_end": str(1.5 * own)})
+    assert resolve(scene, {"scene.t_end": str(0.5 * own)}).scene.t_end == 0.5 * own
+    alone = "params.compare" if scene == "reflection-1d" else "params.end"
+    value = "false" if scene == "reflection-1d" else "reference"
+    assert resolve(scene, {"scene.t_end": str(1.5 * own), alone: value})
+
+
 @pytest.mark.slow
 def test_still_water_1d_open_ends():
     _, m, _ = simulate("reflection-1d", **{"params.case": "still"})

@@ -787,7 +787,8 @@ def test_a_2d_slide_running_away_on_its_floor_fails_instead_of_completing():
     sim = Simulation(scene_from_dict(d))
     top = float(sim.elevation(sim.soil.x).max() + sim.soil.h.max())  # at rest: no v0
     assert sim.speed_bound() == pytest.approx(2.0 * np.sqrt(2.0 * 9.81 * (top + 10 / np.sqrt(3))))
-    with pytest.raises(SimulationError, match=r"faster than the scene's energy.*soil_relax"):
+    named = r"soil particle gid=\d+ at \(.+, .+\) runs at .* times what the scene's energy"
+    with pytest.raises(SimulationError, match=named + ".*soil_relax"):
         while sim.t < 6.0:
             sim.step(6.0)
     assert 3.5 < sim.t < 5.0

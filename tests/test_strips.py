@@ -232,6 +232,17 @@ def test_river_bend_curved_strips_bitwise_with_migration_and_a_recut():
 
 
 @pytest.mark.mpi(min_size=2)
+def test_river_bend_bitwise_where_the_soil_meets_the_water():
+    """The whole default run, balanced cuts: from 0.66 s the soil runs under the water.
+    A rank's curved-strip halo covered the cells of its own particles of the same
+    layer only, so a rank with water but no soil near the soil's front got no soil
+    ghosts there: its water saw no soil under it (0 against 3.7e-6 m) and the run
+    differed from the serial one (water velocity by 9e-4 m/s at 1 s)."""
+    got = _check_bitwise("river-bend", {})
+    assert got["migrated"] > 0
+
+
+@pytest.mark.mpi(min_size=2)
 def test_river_bend_bitwise_with_the_soil_following_the_bed():
     """``soil.follow_bed`` on the bend's helical bed, which turns the sliding soil at
     every step: bitwise the serial run, and not the run without it."""

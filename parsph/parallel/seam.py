@@ -93,8 +93,10 @@ class Seam:
         strips, or None for strips along the extent's longest side.
         """
 
-    def halo(self, x: np.ndarray, width: float) -> Halo:
-        """Which owned particles (positions ``x``) other ranks need as ghosts within ``width``."""
+    def halo(self, x: np.ndarray, width: float, near: Sequence[np.ndarray] = ()) -> Halo:
+        """Which owned particles (positions ``x``) other ranks need as ghosts within
+        ``width`` of their own; ``near``: this rank's other positions (the other layers')
+        whose neighbourhoods these ghosts serve too."""
         return NO_HALO
 
     def migrate(self, layers: dict) -> None:

@@ -213,17 +213,22 @@ class StripSeam(MpiSeam):
         return out
 
     # ------------------------------------------------------------ halo
-    def halo(self, x: np.ndarray, width: float) -> Halo:
+    def halo(self, x: np.ndarray, width: float, near: Sequence[np.ndarray] = ()) -> Halo:
         """Send lists for the owned positions ``x``: every particle within ``width`` of a
-        peer's region goes to that peer (collective)."""
+        peer's region goes to that peer (collective).  A region covers the peer's
+        positions ``near`` too (its other layers': a layer's ghosts serve the other
+        layer's particles, the soil under the water's; on curved strips a rank with
+        water but no soil near the soil's front got none of another rank's soil there,
+        and its water saw no soil under it, river-bend from 0.66 s)."""
         if self.cuts is None:
             return NO_HALO
         t0 = time.perf_counter()
         width = SKIN * width
+        every = np.concatenate([x, *near]) if len(near) else x
         if self.line is not None:
-            peers, send = self._near_cells(x, width)
+            peers, send = self._near_cells(x, every, width)
             return self._halo(peers, send, t0)
-        reg = self._regions(x)
+        reg = self._regions(every)
         me = reg[self.rank]
         s = self.abscissa(x)
         peers, send = [], []
@@ -252,14 +257,16 @@ class StripSeam(MpiSeam):
         lin = c[:, 0] * shape[1] + c[:, 1] if x.shape[1] == 2 else c[:, 0]
         return lin, c, shape
 
-    def _near_cells(self, x: np.ndarray, width: float):
-        """Peers and send lists by occupied cells: true distances in the plane.
+    def _near_cells(self, x: np.ndarray, every: np.ndarray, width: float):
+        """Peers and send lists of the owned positions ``x`` by the cells occupied by
+        ``every`` (``x`` and the rank's other positions) and the gauges: true distances
+        in the plane.
 
         Positions are clipped into the extent first (clipping never lengthens a
         distance), so two points closer than ``width`` sit in the same or in
         adjacent cells.  The relation is symmetric, so both sides agree on peers.
         """
-        pts = np.concatenate([x, self.anchors]) if len(self.anchors) else x
+        pts = np.concatenate([every, self.anchors]) if len(self.anchors) else every  # x first
         lin, _, shape = self._cell_ids(pts, width)
         mine = np.unique(lin)
         counts = np.empty(self.size, np.int64)

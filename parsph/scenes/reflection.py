@@ -466,6 +466,12 @@ class Reflection1D(_OpenScene):
         return m, ref
 
 
+def _finite_mean(values: np.ndarray) -> float:
+    """Mean of the finite values; NaN if none (a gauge the water has not reached)."""
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if len(values) else math.nan
+
+
 def _window_reflection(t, signal, t_split):
     """(reflected / incident, incident, reflected): the largest |signal| before
     ``t_split`` and after it; NaN when a run ends before
@@ -822,9 +828,11 @@ class InflowChannel(_OpenScene):
         p = state["p"]
         bud = volume_budget(sim)
         t = np.asarray(state["t"])
-        late = t >= t[-1] - 0.2 * p["t_end"]
-        h = float(np.nanmean(np.asarray(state["h"])[late]))
-        q = float(np.nanmean(np.asarray(state["q"])[late]))
+        # the last fifth of the run as it ran (--set scene.t_end, restart --until), not of
+        # params.t_end: at scene.t_end = 15 s the mean took 6 s, before the flow was
+        # steady (discharge off by 6.1 % against 1.5 % with params.t_end = 15)
+        late = t >= t[-1] - 0.2 * sim.scene.t_end
+        h, q = (_finite_mean(np.asarray(state[k])[late]) for k in ("h", "q"))
         hn = self.normal_depth(p)
         m = {
             "volume_budget_error_rel": bud["error_rel"],
