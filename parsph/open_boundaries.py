@@ -630,6 +630,9 @@ class InflowLine:
         self.h_in = 0.0
         self.u_in = 0.0
         self.h_col = np.zeros(self.ncols)  # each column's depth (:meth:`column_depths`)
+        # the volume each column has let in since its last row: h_col u_in dt per unit
+        # width, summed over the steps (a row takes it, so the inflow is the hydrograph's)
+        self.due = np.zeros(self.ncols)
 
     def column_depths(self, h: float, elevation: Callable) -> np.ndarray:
         """Each column's depth for the depth ``h`` at the line's middle: one level
@@ -826,6 +829,7 @@ class OpenBoundaries:
             out[key] = seam.bcast(every if every is not None else None)
         out["inflows"] = [
             {k: getattr(inf, k) for k in ("advance", "rows_made", "state_t", "h_in", "u_in")}
+            | {"due": inf.due.copy()}
             for inf in self.inflows
         ]
         if self.emit is not None:  # the same on every rank
@@ -842,6 +846,12 @@ class OpenBoundaries:
             inf.rows_made = int(st["rows_made"])
             inf.h_in, inf.u_in = float(st["h_in"]), float(st["u_in"])
             inf.h_col = inf.column_depths(inf.h_in, self.elevation)
+            if "due" not in st:
+                raise ValueError(
+                    "checkpoint: no volume due of the inflow rows (written by an older "
+                    "parsph); restart the run from its start"
+                )
+            inf.due = np.array(st["due"], float)
         if self.emit is not None:
             if "emit" not in state:
                 raise ValueError(
@@ -1257,6 +1267,7 @@ class OpenBoundaries:
             if inf.h_in <= 0.0 or inf.state_t != t:
                 continue
             inf.advance += inf.u_in * dt / inf.dx
+            inf.due += inf.h_col * (inf.u_in * dt / inf.dx) * inf.col_area
             last = int(math.floor(inf.advance - 0.5))  # rows r <= A - 1/2 are inside
             rows = range(inf.rows_made, last + 1)
             if len(rows) == 0:
@@ -1268,8 +1279,16 @@ class OpenBoundaries:
             )
             rr = np.repeat(np.asarray(rows, np.int64), inf.ncols)
             gid = inf.gid0 + rr * inf.ncols + np.tile(np.arange(inf.ncols, dtype=np.int64), nr)
-            V = np.tile(inf.h_col * inf.col_area, nr)
-            h = np.tile(inf.h_col, nr)
+            # a row brings in what its column let in since the last one, not h_col dx at
+            # the moment it crosses: the fitted depth swings with the rows (it sees the
+            # row just made), and rows crossing at its low let in 4.4 % less than the
+            # hydrograph (3.35 against 3.50 m^2 in 20 s)
+            # row r takes what came in while A went from r - 1/2 to r + 1/2: the first
+            # one also the half row the line's side of the buffer held at A = 0
+            due = inf.due + (0.5 * inf.h_col * inf.col_area if inf.rows_made == 0 else 0.0)
+            V = np.tile(due / nr, nr)
+            h = V / np.tile(inf.col_area, nr)  # its depth at the lattice spacing
+            inf.due = np.zeros(inf.ncols)
             mine = np.ones(len(V), bool) if owns is None else np.asarray(owns(xn), bool)
             mine &= h > self.depth_floor  # none on a bank above the inflow's level
             new = {

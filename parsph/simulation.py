@@ -288,6 +288,10 @@ class Simulation:
         self._derived = {}  # values of the current state, see _reuse
         self._bed_memo: list[tuple[tuple, np.ndarray]] = []  # see bed_gradient
         self.operators = self._assemble()
+        under = self._soil_at_inflow()
+        if under is not None:
+            k, msg = under
+            raise SceneError(f"inflow[{k}].points", f"{msg}: move the inflow off the soil")
 
     @property
     def bulk(self) -> bool:
@@ -790,8 +794,11 @@ class Simulation:
             self._open_eta(ww)
             h_other = bed_extra[:n] if ws is not None else 0.0
 
+            # past the extent the terrain the particles stand on (elevation_past_edge),
+            # not the extent's edge value: a slide off an expression terrain's extent
+            # piled up there, 0.1 m to 14 m deep, as on a floor
             def water_bed(p):
-                z = self.elevation_clamped(p)
+                z = self.elevation_past_edge(p)
                 return z + self.soil_depth_at(p, ws) if ws is not None else z
 
             a, dlnh = self._layer_rates("water", ww, water_bed, ww.h[:n], 1.0)
@@ -820,7 +827,7 @@ class Simulation:
             self._submerged = hw[:n] > self.num.depth_floor
 
             def soil_base(p, surface=None):
-                zp = self.elevation_clamped(p)
+                zp = self.elevation_past_edge(p)
                 if ww is None:
                     return zp
                 e, cover_p = self.water_surface_at(p, ww) if surface is None else surface
@@ -1188,7 +1195,43 @@ class Simulation:
         self.dt = dt
         if t_stop is None or self.t < t_stop:
             self.dt_min = min(self.dt_min, dt)
+        under = self._soil_at_inflow()
+        if under is not None:
+            raise SimulationError(f"at t={self.t:.6g} s {under[1]}", {"term": "inflow"})
         return dt
+
+    def _soil_at_inflow(self) -> tuple[int, str] | None:
+        """The first inflow line with soil under it (a summation depth above 1 % of
+        the deepest seeded soil, and ``numerics.depth_floor``, at one of its buffer
+        columns: not the rim of a kernel), as (index, message); None if none.
+
+        An inflow measures its water column from the terrain: over soil it counted the
+        soil's depth as water (a 0.2 m layer under 0.3 m of water fed at 0.05 m^2/s:
+        water 1.9 m deep and 3 m/s within 12 s), so it is refused there.  Collective
+        (the soil's halo), the same answer on every rank."""
+        ob = self.open.get("water")
+        if not self.coupled or ob is None or not ob.inflows:
+            return None
+        ws = self._soil_sources()
+        floor = max(self.num.depth_floor, 0.01 * self.soil_seed_depth)
+        mine = None
+        for k, inf in enumerate(ob.inflows):
+            depth = np.where(
+                self.seam.owns(inf.col_foot), self.soil_depth_at(inf.col_foot, ws), 0.0
+            )
+            i = int(np.argmax(depth > floor))
+            if depth[i] > floor:
+                mine = (k, i, float(depth[i]), tuple(float(c) for c in inf.col_foot[i]))
+                break
+        heard = [h for h in self.seam.allgather(mine) if h is not None]
+        if not heard:
+            return None
+        k, _, depth, pos = min(heard)
+        return k, (
+            f"soil lies under inflow[{k}], {depth:.3g} m deep at "
+            f"({', '.join(f'{c:.10g}' for c in pos)}); an inflow measures the water it "
+            "brings in from the terrain, and would count the soil as water"
+        )
 
     def _check_speed(self, state: dict, t: float) -> None:
         """Raise when a particle of ``state`` runs faster than :meth:`speed_bound`

@@ -473,6 +473,39 @@ def test_inflow_into_a_closed_channel():
     assert sim.volume("water") == pytest.approx(v0 + v_in, rel=1e-12)
 
 
+def test_an_inflow_brings_in_its_hydrograph():
+    """The rows of a discharge inflow into still water bring in what the hydrograph
+    gives, to round-off: each row takes the volume its column let in since the last
+    one (the first also the half row its buffer held at the start).  A row's volume
+    was its column's depth when it crossed the line, which swings with the rows: 3.35
+    against 3.50 m^2 in 20 s (-4.4 %), and the depth at the line fell below the still
+    level (0.87 to 0.96 m), where the discharge raises it."""
+    scene = scene_from_dict(
+        {
+            "scene": {"name": "hydrograph", "dim": 1, "t_end": 12.0},
+            "terrain": {"extent": [[0.0, 20.0]], "expr": "0"},
+            "water": {"spacing": 0.1, "regions": [{"kind": "all", "level": 1.0}]},
+            "inflow": [{"points": [[0.0]], "discharge": [[0.0, 0.0], [5.0, 0.2]]}],
+            "open": [{"points": [[20.0]], "level": 1.0}],
+        }
+    )
+    sim = Simulation(scene)
+    inf = sim.open["water"].inflows[0]
+    let_in, half_row, depths = 0.0, None, []
+    while sim.t < scene.t_end:
+        t = sim.t
+        dt = sim.step(scene.t_end)
+        let_in += inf.h_in * inf.u_in * dt
+        assert inf.h_in * inf.u_in == pytest.approx(min(0.2 * t / 5.0, 0.2), rel=1e-12)
+        if half_row is None and inf.rows_made:
+            half_row = 0.5 * inf.h_col[0] * inf.dx
+        if sim.t > 8.0:
+            depths.append(inf.h_in)
+    created = sum(sim.open["water"].created()) + float(inf.due.sum())
+    assert created == pytest.approx(let_in + half_row, rel=1e-12)
+    assert min(depths) > 1.0  # the discharge stands above the still level
+
+
 def test_an_inflow_hydrograph_from_zero_discharge():
     """A discharge ramp from 0 (no flow, then 0.1 m^2/s after 1 s): nothing comes in
     while the discharge is 0, then the inflow feeds the channel (before: a division

@@ -145,6 +145,89 @@ def test_a_gauge_on_a_deposit_above_the_water_reads_dry():
     assert np.isnan(out[1:]).all()
 
 
+def _inflow_over(lo: float) -> dict:
+    """0.3 m of still water over a 0.2 m soil block from ``lo`` to 3 m, fed at x = 0."""
+    d = {
+        "scene": {"name": "inflow-soil", "dim": 1, "t_end": 1.0},
+        "terrain": {"extent": [[0.0, 10.0]], "expr": "0"},
+        "water": {"spacing": 0.05, "regions": [{"kind": "all", "level": 0.5}]},
+        "soil": {
+            "spacing": 0.05,
+            "rheology": {"law": "coulomb", "delta": 30.0},
+            "regions": [{"kind": "box", "lo": [lo], "hi": [3.0], "depth": 0.2}],
+        },
+        "inflow": [{"points": [[0.0]], "discharge": 0.05}],
+        "open": [{"points": [[10.0]], "level": 0.5}],
+    }
+    return d
+
+
+def test_an_inflow_over_soil_is_refused_and_soil_reaching_one_fails():
+    """An inflow measures its water column from the terrain: over soil it counted the
+    soil as water (0.2 m of soil under 0.3 m of water fed at 0.05 m^2/s: the water 1.9 m
+    deep and at 3.1 m/s within 12 s, and the run completed).  Refused at the start;
+    soil that slumps onto the line later stops the run, naming it."""
+    from parsph.simulation import Simulation, SimulationError
+
+    with pytest.raises(SceneError, match=r"inflow\[0\].points.*soil lies under inflow\[0\]"):
+        Simulation(scene_from_dict(_inflow_over(0.05)))
+    sim = Simulation(scene_from_dict(_inflow_over(0.15)))  # a kernel's rim only at first
+    with pytest.raises(SimulationError, match=r"soil lies under inflow\[0\]"):
+        while sim.t < 1.0:
+            sim.step(1.0)
+    assert 0.05 < sim.t < 0.5
+
+
+def _run_to(d: dict, t_end: float) -> dict:
+    from parsph.simulation import Simulation
+
+    sim = Simulation(scene_from_dict(d))
+    while sim.t < t_end:
+        sim.step(t_end)
+    return {name: lay.sort_by_gid() for name, lay in sim.layers.items()}
+
+
+@pytest.mark.parametrize("layer", ["soil", "water"])
+def test_a_flow_leaving_an_expression_terrain_extent_flows_on(layer):
+    """An expression terrain has no edge: a layer running past the extent flows on as
+    if the extent were larger (bitwise).  The edge terms took the bed there at the
+    extent's edge, as a floor: a Coulomb layer on 30 deg (pore pressure 0.5) piled up
+    from 0.115 m to 14 m deep at x = 20 m, and water on a 0.2 slope lagged."""
+    if layer == "soil":
+        d = {
+            "scene": {"name": "off-extent", "dim": 1, "t_end": 3.0},
+            "terrain": {"extent": [[0.0, 20.0]], "expr": "-0.5773502691896257*x"},
+            "soil": {
+                "spacing": 0.05,
+                "rheology": {"law": "coulomb", "delta": 35.0, "pore_pressure": 0.5},
+                "regions": [
+                    {
+                        "kind": "box",
+                        "lo": [4.0],
+                        "hi": [14.0],
+                        "depth": "0.11547*max(0, min(1, (x - 4)/1.732, (14 - x)/1.732))",
+                    }
+                ],
+            },
+        }
+    else:
+        d = {
+            "scene": {"name": "off-extent", "dim": 1, "t_end": 3.0},
+            "terrain": {"extent": [[0.0, 10.0]], "expr": "-0.2*x"},
+            "water": {
+                "spacing": 0.05,
+                "regions": [{"kind": "box", "lo": [0.0], "hi": [3.0], "depth": 0.3}],
+            },
+            "walls": [{"points": [[0.0]]}],
+        }
+    narrow = _run_to(d, 3.0)
+    assert narrow[layer]["x"].max() > d["terrain"]["extent"][0][1]  # it left the extent
+    d["terrain"]["extent"] = [[0.0, 40.0]]
+    wide = _run_to(d, 3.0)
+    for k in ("x", "v", "h"):
+        assert np.array_equal(narrow[layer][k], wide[layer][k]), k
+
+
 def test_drag_conserves_the_momentum_of_both_layers():
     from parsph.simulation import Simulation
 
