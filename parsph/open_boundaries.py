@@ -1279,12 +1279,11 @@ class OpenBoundaries:
             )
             rr = np.repeat(np.asarray(rows, np.int64), inf.ncols)
             gid = inf.gid0 + rr * inf.ncols + np.tile(np.arange(inf.ncols, dtype=np.int64), nr)
-            # a row brings in what its column let in since the last one, not h_col dx at
-            # the moment it crosses: the fitted depth swings with the rows (it sees the
-            # row just made), and rows crossing at its low let in 4.4 % less than the
-            # hydrograph (3.35 against 3.50 m^2 in 20 s)
-            # row r takes what came in while A went from r - 1/2 to r + 1/2: the first
-            # one also the half row the line's side of the buffer held at A = 0
+            # row r brings in what its column let in while A went from r - 1/2 to
+            # r + 1/2 (the first one also the half row the buffer held at A = 0), not
+            # h_col dx at the moment it crosses: the fitted depth swings with the rows
+            # (it sees the row just made), and rows crossing at its low let in 4.4 %
+            # less than the hydrograph (3.35 against 3.50 m^2 in 20 s)
             due = inf.due + (0.5 * inf.h_col * inf.col_area if inf.rows_made == 0 else 0.0)
             V = np.tile(due / nr, nr)
             h = V / np.tile(inf.col_area, nr)  # its depth at the lattice spacing

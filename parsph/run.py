@@ -325,7 +325,9 @@ def resolve_checkpoint(
     if rec["builtin"] and rec["builtin"] not in scenes:
         raise SceneError("checkpoint", f"built-in scene '{rec['builtin']}' is not in this parsph")
     b = scenes[rec["builtin"]] if rec["builtin"] else BuiltinScene()
-    if until is not None and rec["builtin"]:
+    if until is not None and any(hasattr(b, k) for k in ("companion", "second_companion")):
+        # (only these: other built-ins store derived entries in their params, such as
+        # river-bend's centre line, that their parameters do not take back)
         p = b.params(dict(scene.params))
         own = b.scene_dict(p)["scene"]["t_end"]
         _check_companion_end(rec["builtin"], b, p, scene.t_end, own, what)

@@ -699,6 +699,27 @@ def test_restart_to_an_earlier_end_than_the_folder_holds_is_refused(tmp_path, ca
     assert main(["restart", str(ck), "--until", "0.3", "--quiet"]) == 0  # rounding is not past
 
 
+@pytest.mark.parametrize(
+    "scene, sets",
+    [
+        ("lake-at-rest", {"params.spacing": "0.2", "scene.t_end": "0.2"}),
+        ("river-bend", {"params.spacing": "0.1", "scene.t_end": "0.1"}),
+    ],
+)
+def test_restart_until_of_a_scene_with_derived_params(tmp_path, scene, sets):
+    """``restart --until`` of built-ins whose stored params hold derived entries (the
+    lake's level, the bend's centre line), which their parameters do not take back:
+    the reflection scenes' end-time check read them as parameters and refused."""
+    from parsph.cli import main
+
+    out = tmp_path / "r"
+    args = ["run", scene, "--out", str(out), "--quiet", "--checkpoint-every-steps", "2"]
+    assert main(args + sum((["--set", f"{k}={v}"] for k, v in sets.items()), [])) == 0
+    until = str(2 * float(sets["scene.t_end"]))
+    assert main(["restart", str(out), "--until", until, "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["t_end"] == float(until)
+
+
 def test_resume_with_a_later_params_t_end_continues(tmp_path):
     """A built-in's ``params.t_end`` sets only its end time: ``--resume`` with a later
     one continues the run (it was refused as another scene for ``inflow-channel``, whose
