@@ -671,6 +671,7 @@ def test_restart_to_an_earlier_end_than_the_folder_holds_is_refused(tmp_path, ca
     VTK frames too.  (It ran: the 0.25 s run's folder kept the 0.3 and 0.4 s snapshots
     of the 0.4 s run, its last snapshot written over the 0.3 s one's index, and frames
     the ``.pvd`` no longer listed.)  A restart that ends later writes them again."""
+    pytest.importorskip("pyvista")  # not in the parallel-HDF5 lane's venv
     from parsph.cli import main
 
     name, sets = DAM
