@@ -127,13 +127,21 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
 
 
+_COMPANIONS = ("companion", "second_companion")  # a built-in's comparison runs
+
+
+def _compared(b: BuiltinScene, p: dict) -> bool:
+    """Whether built-in ``b`` with params ``p`` is measured against a comparison run
+    (the reflection scenes; a built-in without the methods has none)."""
+    return any(getattr(b, k, lambda p: None)(p) is not None for k in _COMPANIONS)
+
+
 def _check_companion_overrides(ref: str, b: BuiltinScene, p: dict, rest: dict) -> None:
     """A scene measured against a companion run (the reflection scenes) builds that run
     from its parameters alone: a ``--set`` on another scene field would change the
     run but not what it is compared with, so it is refused (output fields and the end
     time aside)."""
-    runs = [getattr(b, k, lambda p: None)(p) for k in ("companion", "second_companion")]
-    if all(c is None for c in runs):
+    if not _compared(b, p):
         return
     for key in rest:
         if not (key.startswith("output.") or key == "scene.t_end"):
@@ -154,8 +162,7 @@ def _check_companion_end(
     from its far end, can reach the gauge: its end time ``own`` is chosen for it.  A
     later ``scene.t_end`` would compare an echo, silently: refused (an earlier one is
     a shortened run, its metrics NaN where they need more time)."""
-    runs = [getattr(b, k, lambda p: None)(p) for k in ("companion", "second_companion")]
-    if t_end > own * (1.0 + 1e-12) and any(c is not None for c in runs):
+    if t_end > own * (1.0 + 1e-12) and _compared(b, p):
         raise SceneError(
             what,
             f"'{ref}' with these params measures its gauge up to t = {own:.6g} s, before an "
@@ -325,7 +332,7 @@ def resolve_checkpoint(
     if rec["builtin"] and rec["builtin"] not in scenes:
         raise SceneError("checkpoint", f"built-in scene '{rec['builtin']}' is not in this parsph")
     b = scenes[rec["builtin"]] if rec["builtin"] else BuiltinScene()
-    if until is not None and any(hasattr(b, k) for k in ("companion", "second_companion")):
+    if until is not None and any(hasattr(b, k) for k in _COMPANIONS):
         # (only these: other built-ins store derived entries in their params, such as
         # river-bend's centre line, that their parameters do not take back)
         p = b.params(dict(scene.params))
