@@ -79,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     n = int(args.particles)
     if n < 1:
         ap.error(f"argument --particles: {args.particles:g} makes no particle")
+    if args.dir is not None and not args.dir.is_dir():
+        ap.error(f"argument --dir: {args.dir} is not a directory")
     layers = synthetic_layers(n, seam.rank, seam.size)
     writers = ["root"] + (["mpio"] if seam.size > 1 and mpio_available() else [])
     base = None

@@ -29,6 +29,7 @@ import time
 import numpy as np
 from bench_args import add_out, add_threads, positive_float, set_threads
 
+from parsph.scene import SceneError
 from parsph.scene_io import scene_from_dict
 from parsph.simulation import Simulation
 
@@ -94,7 +95,10 @@ def main() -> None:
     beds = ("horizontal", "follow", "curvature")
     cases = [(d, b, 0.0) for d in (0.05, 0.3) for b in beds]
     cases += [(0.05, b, 1.0) for b in beds[1:]]
-    rows = [run(b, a.spacing, a.t_end, d, x) for d, b, x in cases]
+    try:
+        rows = [run(b, a.spacing, a.t_end, d, x) for d, b, x in cases]
+    except SceneError as e:  # e.g. a spacing too coarse for the layer's region
+        ap.error(f"argument --spacing: {a.spacing:g} m: {e}")
     head = ("depth m", "bed", "relax", "column", "SH", "steps", "wall s")
     print("{:>7} {:>10} {:>5} {:>8} {:>8} {:>7} {:>7}".format(*head))
     for r in rows:

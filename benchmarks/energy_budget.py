@@ -105,7 +105,9 @@ def budget(path: Path, steps: int, top: int) -> dict:
     state = {name: (lay.x, lay.v, lay.h) for name, lay in sim.layers.items()}
     full = sim.rates(state)
     sets = " ".join(f"{k}={v}" for k, v in sorted(ck.scene["overrides"].items()))
-    run = f"{ck.scene['builtin'] or ck.scene['source']} {sets}".strip()
+    # the scene's name (a built-in's, or the one a scene file gives): its source is
+    # the file's whole text, which filled the column
+    run = f"{ck.scene['builtin'] or ck.scene['name']} {sets}".strip()
     row = {"run": run, "checkpoint": path.name, "t": ck.t, "released_J": released}
     per = "in units of the energy released, per s" if released > 0 else "W"
     print(f"{run}, {path.name}: t = {ck.t:.2f} s  ({per})")
@@ -157,13 +159,14 @@ def main(argv: list[str] | None = None) -> int:
     add_threads(ap)
     args = ap.parse_args(argv)
     set_threads(args.threads)
-    rows = []
+    rows, failed = [], False
     for path in args.checkpoints:
         try:
             rows.append(budget(path, args.steps, args.top))
         except (CheckpointError, OSError) as e:  # a missing or damaged checkpoint
             print(f"energy_budget: {e}", file=sys.stderr)
-            return 2
+            failed = True  # the rows done so far are still written
+            break
     keys = ["run", "checkpoint", "t", "released_J", "dEdt_measured", "dEdt_water", "dEdt_soil"]
     keys += [*[f"P_{k}" for k in TERMS], "rest"]
     args.csv.parent.mkdir(parents=True, exist_ok=True)
@@ -175,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             w.writerow({k: r.get(k, "") for k in keys})
     print(f"appended {len(rows)} rows to {args.csv}")
-    return 0
+    return 2 if failed else 0
 
 
 if __name__ == "__main__":

@@ -46,7 +46,8 @@ at round-off level, so its slope is not a convergence order in the usual sense.
 Outputs (in ``--out``, default ``benchmarks/results``):
 
 * a fixed-width table on stdout, then the observed orders;
-* ``error_vs_runtime.csv``: one row per run, with a header row; columns
+* ``error_vs_runtime.csv``: one row per run, with a header row (the scenes run
+  replace their rows; the rows of scenes not run this time stay); columns
   ``scene, spacing, particles, ranks, threads, steps, wall_s, error, metric,
   observed_order, machine`` (``observed_order`` repeats on each row of a scene;
   ``machine`` is the processor name, or the machine type, and the CPU count);
@@ -81,9 +82,11 @@ cost grows like spacing^-2 in 1D and spacing^-3 in 2D.
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from bench_args import add_out, add_threads, set_threads
@@ -168,6 +171,14 @@ HEADER = (
 )
 
 
+def read_rows(path: Path) -> list[dict]:
+    """The rows of an earlier table at ``path`` (none if there is none)."""
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
@@ -184,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [s for s in names if s not in SCENES]
     if unknown:
         p.error(f"unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENES)}")
+    if not names:
+        p.error(f"argument --scenes: no scene named; known: {', '.join(SCENES)}")
 
     threads = set_threads(args.threads)
     machine = machine_info()
@@ -230,10 +243,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:<18s} {order:7.3f}  ({SCENES[name][0]}, {len(sub)} spacings)")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    csv_path = write_rows_csv(args.out / "error_vs_runtime.csv", rows, COLUMNS)
+    csv_file = args.out / "error_vs_runtime.csv"
+    # the scenes run replace their rows; the other scenes' rows already there stay
+    # (a run of one scene, or --quick, had replaced the whole table and its plot)
+    kept = [r for r in read_rows(csv_file) if r["scene"] not in names]
+    every = kept + rows
+    csv_path = write_rows_csv(csv_file, every, COLUMNS)
     from parsph.io import plot_error_vs_runtime
 
-    png = plot_error_vs_runtime(args.out / "error_vs_runtime.png", rows)
+    png = plot_error_vs_runtime(args.out / "error_vs_runtime.png", every)
+    if kept:
+        print(f"\nkept the rows of {', '.join(dict.fromkeys(r['scene'] for r in kept))}")
     print(f"\nwrote {csv_path}\nwrote {png}")
     return 0
 

@@ -59,6 +59,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_args import positive_float, positive_int
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -223,8 +224,10 @@ def run_config(dx: float, steps: int, ranks: int, threads: int) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--dx", type=float, default=0.0109)
-    p.add_argument("--steps", type=int, default=10)
+    p.add_argument(
+        "--dx", type=positive_float, default=0.0109, help="particle spacing, m (default 0.0109)"
+    )
+    p.add_argument("--steps", type=positive_int, default=10, help="steps timed (default 10)")
     p.add_argument("--out", type=Path, default=HERE / "results")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--model", action="store_true", help="print the 16-1024 rank model only")

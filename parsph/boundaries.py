@@ -73,7 +73,9 @@ def _near_kernel(x, p0, n, t, length, reach, joint0, joint1):
 
 
 @nb.njit(cache=True)
-def crossing_depth(xo, xn, p0, n, t, length):
+def crossing_depth(
+    xo: np.ndarray, xn: np.ndarray, p0: np.ndarray, n: np.ndarray, t: np.ndarray, length: float
+) -> float:
     """How far the move ``xo -> xn`` ends beyond a segment (``p0``, unit tangent ``t``,
     fluid-side normal ``n``, ``length``) that it crossed outwards, from its fluid side
     (d >= 0) to beyond it (d < 0) through a point on it (in 1D the segment is a point);

@@ -4,6 +4,8 @@
 * Stoker (1957): dam break on a wet bed (rarefaction, plateau, bore).
 * Thacker (1981): planar free surface oscillating in a paraboloid basin, in
   the form of SWASHES (Delestre et al. 2013, section 4.2.2).
+* Mangeney et al. (2000): granular dam break on an incline under Coulomb
+  friction (``granular-dam-break``).
 """
 
 from __future__ import annotations

@@ -11,8 +11,9 @@ Support radius 2 l.  With q = r / l,
       0                               & q \\ge 2
     \\end{cases}
 
-with :math:`\\sigma_1 = 2/3` and :math:`\\sigma_2 = 10 / (7\\pi)`.  These are the
-kernels of the seed paper (its eq. 14).  All functions are Numba kernels that
+with :math:`\\sigma_1 = 2/3` and :math:`\\sigma_2 = 10 / (7\\pi)`.  The seed uses the
+cubic spline (named in its text after eq. 11; its eq. 14 is the kernel
+approximation of a gradient that these kernels serve).  All functions are Numba kernels that
 also run as plain Python with ``NUMBA_DISABLE_JIT=1``.
 """
 

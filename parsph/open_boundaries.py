@@ -117,11 +117,16 @@ are added to :attr:`OpenBoundaries.volume_in`, so that
 Prescribed inflow (:class:`InflowLine`): a buffer of particle rows, spacing
 ``dx`` (the layer spacing) along and across the line, lies behind the line
 and advances at the inflow velocity :math:`u_{in}(t)`; the buffer rows are
-ghosts carrying the imposed state :math:`(h_{in}, u_{in} n)`.  Row r sits at
+ghosts carrying the imposed state :math:`(h_j, u_{in} n)`, where column j's depth
+keeps one level along the line, :math:`h_j = h_{in} + Z_{mid} - Z_j` (0 where the
+bank stands above it; :meth:`InflowLine.column_depths`).  Row r sits at
 distance :math:`(A(t) - r - 1/2)\\,dx` inside the line, with
 :math:`A(t) = \\int_0^t u_{in}\\,dt / dx`; a row that crosses the line becomes
-real particles of volume :math:`h_{in} dx^d`, so the inflow discharge per unit
-width is :math:`h_{in} u_{in}`.  Global ids of created particles are
+real particles that bring in what their column let in since the row before,
+:math:`V_j = \\sum h_j u_{in} \\Delta t \\, dx_t` over the steps (the first row also
+the half row the buffer held at t = 0; :attr:`InflowLine.due`), so the volume in
+is the hydrograph's :math:`\\int h_j u_{in}\\,dt` per unit width to round-off.
+Global ids of created particles are
 ``INFLOW_GID_BASE + k * INFLOW_GID_SPAN + r * ncols + j`` (line k, row r,
 column j): they depend only on time, never on the rank count.  The inflow
 state comes from the hydrograph: depth and discharge given, both imposed;

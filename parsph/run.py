@@ -4,7 +4,7 @@ Output folder layout (``--out DIR``, default ``runs/<scene>``)::
 
     summary.json          the run's interface (README, "Outputs")
     scene.toml            the scene the run was started or continued with (its tables)
-    snapshots/snap_NNNNN.h5   particle snapshots (every ``output.every`` s, and the end)
+    snapshots/snap_NNNNN.h5   particle snapshots (t = 0 and every ``output.every`` s, and the end)
     particles_water.pvd + vtk/   VTK series for ParaView (``output.vtk = true``)
     gauges.csv            gauge time series (eta, h, velocity)
     profile.png / map.png (+ map_soil.png)   plots of the final state

@@ -3,7 +3,8 @@
 A scene is a validated, immutable description of one simulation: terrain,
 layers with their initial regions, walls, gauges, end time, numerics and
 outputs.  It is built either from a TOML file (:func:`load_scene`) or by a
-built-in scene module's ``setup(**kw)`` (see :mod:`parsph.scenes`).
+built-in scene's :meth:`~parsph.scenes.BuiltinScene.scene_dict` (see
+:mod:`parsph.scenes`), which goes through the same validation.
 
 The solver assembles only what the scene names: a water-only scene has no
 soil layer, a closed basin has no open boundary.
@@ -123,7 +124,7 @@ class Rheology:
 class SoilLayer:
     """The fluidised-soil layer: spacing, initial regions, density, rheology.
 
-    ``drag`` is the interfacial drag coefficient m_f (dimensionless) between
+    ``drag`` is the interfacial drag coefficient m_f (1/m) between
     soil and water; 0 (the default, as in the seed) switches it off.
     ``curvature`` (default off) lets the bed's curvature push on the soil: the
     bed carries gravity :math:`g + v^T H v` in the momentum and the basal

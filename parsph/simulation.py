@@ -12,9 +12,12 @@ One time step (explicit midpoint rule, second order), read top to bottom in
    reflect particles that crossed them.
 4. Rates at the half state.
 5. Full step from the start state with the half-state rates; basal friction
-   over the full step; walls reflect.
+   over the full step; the soil turned onto the bed where its slope changes
+   (``soil.follow_bed``, if the scene sets it); walls reflect.
 6. Semi-implicit bed friction of the water (Manning), if the scene has it.
-7. Checks (collective): finite values, positive depths, no step collapse.
+7. Checks (collective): finite values, positive depths, particles on a
+   bounded terrain, speeds within what the scene's energy allows, no step
+   collapse.
 8. Open boundaries remove the particles that left and create inflow rows;
    particles that crossed a strip cut change owner.
 

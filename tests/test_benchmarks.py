@@ -14,6 +14,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
@@ -92,3 +93,72 @@ def test_the_sensitivity_table_keeps_rows_of_other_end_times_and_reads_null_as_n
     assert rows[1]["runup_m"] == "411.7"
     again = dict(short, runup_m=2.0)
     assert [r["runup_m"] for r in merge_rows(path, [again])] == [2.0, "411.7"]
+
+
+def test_error_vs_runtime_replaces_the_rows_of_the_scenes_it_runs_only(tmp_path, monkeypatch):
+    """A run of some scenes (or ``--quick``) replaced the whole table and its plot,
+    the committed four-spacing one included; now the other scenes' rows stay."""
+    import error_vs_runtime as evr
+
+    class Ran:
+        steps = 3
+
+        def particle_count(self) -> int:
+            return 10
+
+    def fake(name, overrides):
+        (dx,) = overrides.values()
+        return Ran(), {"l1_depth_error_rel": float(dx), "max_speed": 1e-15}, 0.5
+
+    monkeypatch.setattr(evr, "run_scene", fake)
+    assert evr.main(["--scenes", "dam-break-dry,lake-at-rest", "--out", str(tmp_path)]) == 0
+    assert evr.main(["--scenes", "dam-break-dry", "--quick", "--out", str(tmp_path)]) == 0
+    rows = _read(tmp_path / "error_vs_runtime.csv")
+    by = {}
+    for r in rows:
+        by.setdefault(r["scene"], []).append(float(r["spacing"]))
+    assert by["dam-break-dry"] == [0.08, 0.04]  # replaced by the quick run's two
+    assert len(by["lake-at-rest"]) == len(evr.SCENES["lake-at-rest"][2])  # kept
+    with pytest.raises(SystemExit):
+        evr.main(["--scenes", ",", "--out", str(tmp_path)])
+
+
+def test_checkpoint_speed_writes_as_many_particles_as_asked():
+    """``--particles 12346`` wrote 12345 (80 % water and 20 % soil, each rounded down)
+    and the benchmark stopped on its own check; under MPI the other rank hung."""
+    from parsph.io.checkpoint import synthetic_layers
+
+    for n in (1, 3, 12346):
+        total = sum(len(lay["gid"]) for r in range(3) for lay in synthetic_layers(n, r, 3).values())
+        assert total == n
+        gids = np.concatenate([lay["gid"] for lay in synthetic_layers(n).values()])
+        assert np.array_equal(np.sort(gids), np.arange(n))
+
+
+def test_energy_budget_names_a_scene_file_run_and_keeps_rows_done(tmp_path):
+    """The ``run`` column held a scene file's whole text, and a bad checkpoint after a
+    good one lost the good one's row."""
+    from energy_budget import main as budget_main
+
+    from parsph.cli import main
+
+    scene = tmp_path / "pond.toml"
+    scene.write_text(
+        '[scene]\nname = "pond"\ndim = 1\nt_end = 0.2\n'
+        '[terrain]\nextent = [[0.0, 2.0]]\nexpr = "0.0"\n'
+        '[water]\nspacing = 0.05\n[[water.regions]]\nkind = "box"\nlo = [0.0]\nhi = [1.0]\n'
+        'depth = "0.2"\n'
+        "[[walls]]\npoints = [[0.0]]\n[[walls]]\npoints = [[2.0]]\n"
+    )
+    out = tmp_path / "run"
+    assert (
+        main(["run", str(scene), "--out", str(out), "--quiet", "--checkpoint-every-steps", "5"])
+        == 0
+    )
+    ck = sorted((out / "checkpoints").glob("ckpt_*.h5"))[0]
+    table = tmp_path / "eb.csv"
+    assert (
+        budget_main([str(ck), str(tmp_path / "none.h5"), "--csv", str(table), "--steps", "2"]) == 2
+    )
+    rows = _read(table)
+    assert [r["run"] for r in rows] == ["pond"]

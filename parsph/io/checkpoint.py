@@ -209,11 +209,12 @@ def choose_writer(seam: Seam, writer: str = "auto") -> str:
 
 
 def synthetic_layers(n: int, rank: int = 0, size: int = 1) -> dict:
-    """This rank's share of ``n`` synthetic 2D particles (80 % water, 20 % soil) with
-    random states, for the write-speed benchmark and tests (not a physical state)."""
+    """This rank's share of ``n`` synthetic 2D particles (80 % water, the rest soil)
+    with random states, for the write-speed benchmark and tests (not a physical state)."""
     rng = np.random.default_rng(rank)
     out = {}
-    for name, total, first in (("water", 4 * n // 5, 0), ("soil", n // 5, 4 * n // 5)):
+    nw = 4 * n // 5  # the soil takes the rest: n // 5 lost particles when 5 did not divide n
+    for name, total, first in (("water", nw, 0), ("soil", n - nw, nw)):
         lo, hi = total * rank // size, total * (rank + 1) // size
         k = hi - lo
         out[name] = {

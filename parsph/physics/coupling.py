@@ -10,7 +10,9 @@ canonical order):
 * the soil sees the water's free surface by Shepard interpolation,
   :math:`\\eta_w(x) = \\sum_j A_j \\eta_j W_j / \\sum_j A_j W_j` over water
   particles j, exact for still water, and the water column above it is
-  :math:`h_w = \\max(\\eta_w - Z - h_s, 0)`;
+  :math:`h_w = \\phi \\max(\\eta_w - Z - h_s, 0)`, faded at the water's edge by
+  its cover :math:`\\phi = \\min(1, \\sum_j A_j W_j / L)`, the Shepard weight sum over
+  ``LOAD_RAMP`` L = 1/2 (README, "Soil layer");
 * an optional interfacial drag (Landslide-HySEA's form),
 
   .. math::

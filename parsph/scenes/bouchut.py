@@ -39,7 +39,7 @@ Metrics (definitions; the seed does not state them):
   there (0.485 m at 3 s), while the crest is at x = 9 m.  The highest particle
   is taken, not a surface interpolated over the kernels, so particle noise
   counts: at 0.00125 m one of two water particles at the same x = 3.17 m over
-  the deposit stands at 0.434 m, its partner at 0.385 m (CHANGELOG);
+  the deposit stands at 0.436 m, its partner at 0.385 m (CHANGELOG);
   ``wave_rel_error`` is :math:`|\\eta_{max} - 0.439| / 0.439`.
 * ``max_wave_height_3s_smooth_m`` (reported, not asserted): the same, of the
   surface interpolated over the kernels (:meth:`parsph.simulation.Simulation.sample`,

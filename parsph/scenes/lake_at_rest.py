@@ -11,7 +11,7 @@ Run::
 
     parsph run lake-at-rest
     parsph run lake-at-rest --set params.emerged=true --set params.dim=2
-    mpiexec -n 2 parsph run lake-at-rest        (once issue 6 lands)
+    mpiexec -n 2 parsph run lake-at-rest
 
 Metrics: ``max_speed`` (largest particle speed over the whole run, m/s) and
 ``max_surface_deviation`` (largest |Z + h - level| over particles and time, m),

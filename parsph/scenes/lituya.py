@@ -36,8 +36,12 @@ Geometry (Fritz 2001; Fritz, Hager & Minor 2001, Science of Tsunami Hazards
   its length, tau = (1/2) rho_w C_D |dv| dv s / L_s (s = 92 m, L_s = 404 m),
   written as S = m_f h_w h_s / (h_s + r h_w) |dv| dv = tau / rho_w with the
   inlet's depth h_w = 122 m and h_s = s: m_f = C_D s (h_s + r h_w) /
-  (2 L_s h_w h_s).  Not fitted to the measured numbers (the sensitivity script
-  shows what other values do);
+  (2 L_s h_w h_s).  That evaluates to 0.00170 1/m (r = 1000/1610), not the
+  0.0016 the scene has used since it landed (an arithmetic slip, found on
+  2026-12-24); the 0.0016 is kept so that every Lituya number in the README and
+  CHANGELOG stays the scene's, and ``--set params.drag=0.001702`` gives 169.2 m
+  at 885 m and a run-up of 425 m (-18.9 %; README "Lituya Bay").  Not fitted to
+  the measured numbers (the sensitivity script shows what other values do);
 * numerics for a Froude-3 impact (README, "Numerical method"): Monaghan's
   quadratic viscosity beta = 2, and the soil and water depth safeguards
   ``soil_relax`` / ``water_relax`` = 1;
