@@ -121,7 +121,8 @@ def _add_run_control(r: argparse.ArgumentParser) -> None:
         type=_walltime,
         default=None,
         metavar="HH:MM:SS",
-        help="checkpoint and stop (status checkpointed) before this wall time is used up",
+        help="checkpoint and stop (status checkpointed) before this wall time is used up "
+        "(HH:MM:SS, MM:SS, seconds, or SLURM's D-HH[:MM[:SS]])",
     )
     c.add_argument(
         "--walltime-margin",
@@ -201,6 +202,7 @@ def _run(args) -> int:
 
     stop = StopRequest().install()  # before the slow imports: a signal is never lost
     seam = make_seam()
+    stop.say = seam.is_root
     import numba
 
     most = numba.config.NUMBA_NUM_THREADS  # Numba's pool (NUMBA_NUM_THREADS, or the cores)
@@ -354,15 +356,26 @@ def _run(args) -> int:
     finally:
         stop.uninstall()
     if seam.is_root:
-        print(
+        lines = [
             f"parsph: {summary['status']}: {resolved.scene.name}, {summary['steps']} steps, "
-            f"{summary['wall_s']:.1f} s wall; summary in {out / 'summary.json'}"
-        )
-        for k, v in summary["metrics"].items():
-            print(f"  {k} = {v}")
+            f"{summary['wall_s']:.1f} s wall; summary in {out / 'summary.json'}",
+            *(f"  {k} = {v}" for k, v in summary["metrics"].items()),
+        ]
         if summary.get("message"):
-            print(f"  {summary['message']}")
+            lines.append(f"  {summary['message']}")
+        _report(lines)
     return 0 if summary["status"] in ("completed", "checkpointed") else 1
+
+
+def _report(lines: list[str]) -> None:
+    """Print the run's last lines; a stdout that cannot take them (``parsph run | head``)
+    changes nothing: the summary is written, and the exit code is the run's."""
+    try:
+        print("\n".join(lines), flush=True)
+    except OSError:
+        # a closed pipe: Python's flush at exit would raise again (exit code 120)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def _recorded_differences(out: Path, scene, base_dir: Path | None = None) -> list[str] | None:

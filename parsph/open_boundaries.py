@@ -635,6 +635,10 @@ class InflowLine:
         self.h_in = 0.0
         self.u_in = 0.0
         self.h_col = np.zeros(self.ncols)  # each column's depth (:meth:`column_depths`)
+        # the highest level (Z_mid + h_in) and the fastest u_in the line has brought in
+        # so far: the energy it can give (:meth:`parsph.simulation.Simulation.speed_bound`)
+        self.level_max = -math.inf
+        self.speed_max = 0.0
         # the volume each column has let in since its last row: h_col u_in dt per unit
         # width, summed over the steps (a row takes it, so the inflow is the hydrograph's)
         self.due = np.zeros(self.ncols)
@@ -833,8 +837,11 @@ class OpenBoundaries:
             every = seam.gather(local)
             out[key] = seam.bcast(every if every is not None else None)
         out["inflows"] = [
-            {k: getattr(inf, k) for k in ("advance", "rows_made", "state_t", "h_in", "u_in")}
-            | {"due": inf.due.copy()}
+            {
+                k: getattr(inf, k)
+                for k in ("advance", "rows_made", "state_t", "h_in", "u_in", "level_max")
+            }
+            | {"due": inf.due.copy(), "speed_max": inf.speed_max}
             for inf in self.inflows
         ]
         if self.emit is not None:  # the same on every rank
@@ -857,6 +864,9 @@ class OpenBoundaries:
                     "parsph); restart the run from its start"
                 )
             inf.due = np.array(st["due"], float)
+            # written before the speed bound counted inflows: from the state at hand
+            inf.level_max = float(st.get("level_max", -math.inf))
+            inf.speed_max = float(st.get("speed_max", 0.0))
         if self.emit is not None:
             if "emit" not in state:
                 raise ValueError(
@@ -1149,6 +1159,11 @@ class OpenBoundaries:
         inf.h_in, inf.u_in = self._prescribed_state(h_set, q_set, r_star)
         inf.h_col = inf.column_depths(inf.h_in, self.elevation)
         inf.state_t = t
+        if inf.h_in > self.depth_floor:
+            j = len(inf.col_foot) // 2
+            z_mid = float(self.elevation(inf.col_foot[j : j + 1])[0])
+            inf.level_max = max(inf.level_max, z_mid + inf.h_in)
+            inf.speed_max = max(inf.speed_max, abs(inf.u_in))
 
     def _prescribed_state(self, h_set: float, q_set: float, r_star: float) -> tuple:
         """(h, u >= 0) at an inflow from its hydrograph's depth and discharge (NaN where

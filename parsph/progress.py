@@ -50,16 +50,26 @@ class Progress:
         eta = self.eta(t, now)
         if self.tty:
             bar = "#" * int(30 * frac)
-            self.stream.write(
+            self._write(
                 f"\r[{bar:<30}] t={t:9.4g}/{self.t_end:.4g} s  dt={dt:.3g} s  "
                 f"n={particles}  step {steps}  ETA {eta:>6s} s "
             )
         else:
-            self.stream.write(
+            self._write(
                 f"parsph: t={t:.6g}/{self.t_end:.6g} s ({100 * frac:5.1f} %) dt={dt:.4g} s "
                 f"particles={particles} steps={steps} wall={wall:.1f} s eta={eta} s\n"
             )
-        self.stream.flush()
+
+    def _write(self, text: str) -> None:
+        """Write and flush ``text``; a stream that cannot take it (a closed pipe, as
+        ``parsph run | head``, or a full log disk) ends the reporting, not the run:
+        the error had ended the run with no summary, gauges or snapshot."""
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError):  # ValueError: a closed file
+            self.enabled = False
+            self.tty = False
 
     def eta(self, t: float, now: float) -> str:
         """Remaining wall time (s, formatted) at the pace since the first update."""
@@ -75,11 +85,9 @@ class Progress:
         """A line of its own (e.g. a checkpoint written), between progress updates."""
         if not self.enabled:
             return
-        self.stream.write(("\n" if self.tty else "") + f"parsph: {text}\n")
-        self.stream.flush()
+        self._write(("\n" if self.tty else "") + f"parsph: {text}\n")
 
     def close(self) -> None:
         """End the terminal line."""
         if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
+            self._write("\n")

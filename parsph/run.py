@@ -488,7 +488,7 @@ def run(
         that a scene refused at seeding leaves the earlier run as it was.
     """
     from parsph.io import GaugeRecorder, VtkSeries, make_summary, write_summary
-    from parsph.io.checkpoint import FOLDER, CheckpointError, write_checkpoint
+    from parsph.io.checkpoint import FOLDER, CheckpointError, disk_short, write_checkpoint
     from parsph.io.maxima import Maxima
     from parsph.io.snapshots import write_snapshot_h5
 
@@ -533,13 +533,16 @@ def run(
         nonlocal snap_index
         layers = _layers_out(sim)
         if root and out.hdf5:
-            write_snapshot_h5(
-                out_dir / "snapshots" / f"snap_{snap_index:05d}.h5",
-                t=sim.t,
-                step=sim.steps,
-                dim=sim.dim,
-                layers=layers,
-            )
+            path = out_dir / "snapshots" / f"snap_{snap_index:05d}.h5"
+            arrays = [a for lay in layers.values() for a in lay.values()]
+            why = disk_short(out_dir, sum(a.nbytes for a in arrays), len(arrays))
+            try:  # a full disk costs this snapshot, not the run (as a checkpoint)
+                if why is None:
+                    write_snapshot_h5(path, t=sim.t, step=sim.steps, dim=sim.dim, layers=layers)
+            except (OSError, RuntimeError) as err:  # its .tmp is removed
+                why = str(err)
+            if why is not None:
+                print(f"parsph: warning: snapshot {path} not written: {why}", file=sys.stderr)
         if vtk is not None:
             for name, lay in layers.items():
                 vtk.add(sim.t, name, lay["x"], {k: lay[k] for k in ("v", "h", "eta", "gid")})
@@ -640,8 +643,10 @@ def run(
             due = policy.every_steps > 0 and sim.steps % policy.every_steps == 0
             if policy.every_time > 0 and sim.t >= next_ck_time:
                 due = True
-                while next_ck_time <= sim.t:
-                    next_ck_time += policy.every_time
+                # the next multiple after t: adding every until past t never ended once
+                # every was below the rounding of t (--checkpoint-every-time 1e-20)
+                k = np.floor(sim.t / policy.every_time) + 1
+                next_ck_time = max(k * policy.every_time, np.nextafter(sim.t, np.inf))
             if policy.every_wall > 0:
                 due = seam.any(time.perf_counter() - wall_last_ck >= policy.every_wall) or due
             if sim.t < scene.t_end and (due or halt):
@@ -721,13 +726,22 @@ def run(
     if last_ck is not None:
         summary["checkpoint"] = str(last_ck.path)
     if root:
-        if rec is not None:
-            rec.to_csv(out_dir / "gauges.csv")
-        if vtk is not None:
-            vtk.close()
-        if maxima is not None:
-            maxima.write(out_dir, max_grids)
-        if out.plots and status == "completed":
-            b.plot(sim, state, out_dir)
-        write_summary(out_dir, summary)
+        try:
+            if rec is not None:
+                rec.to_csv(out_dir / "gauges.csv")
+            if vtk is not None:
+                vtk.close()
+            if maxima is not None:
+                maxima.write(out_dir, max_grids)
+            if out.plots and status == "completed":
+                b.plot(sim, state, out_dir)
+        except OSError as err:  # a full disk: the summary says so, not a traceback
+            summary["status"] = "failed"
+            lost = f"the outputs are not all written: {err}"
+            summary["message"] = f"{message}; {lost}" if message else lost
+        try:
+            write_summary(out_dir, summary)
+        except OSError as err:
+            summary["status"] = "failed"
+            print(f"parsph: error: {out_dir / 'summary.json'} not written: {err}", file=sys.stderr)
     return summary

@@ -24,7 +24,7 @@ File layout
     spacing = 0.05          # required, > 0, at most the extent's shortest side, and
                             #   at most seeding.MAX_LATTICE_POINTS (1e8) lattice points
     manning = 0.0           # optional, >= 0
-    density = 1000.0        # optional, > 0
+    density = 1000.0        # optional, >= 100 (kg/m^3)
 
     [[water.regions]]       # at least one
     kind = "all"            # box | polygon | circle | all | raster
@@ -50,7 +50,7 @@ File layout
 
     [soil]                  # optional (no soil layer when absent); at least one
     spacing = 0.01          #   of [water] and [soil] is required
-    density = 2000.0        # optional, > 0 (kg/m^3)
+    density = 2000.0        # optional, >= 100 (kg/m^3)
     drag = 0.0              # optional interfacial drag coefficient m_f, >= 0
     curvature = false       # optional: the bed's curvature pushes on the soil
     follow_bed = false      # optional: turn the soil onto the bed where its slope changes
@@ -260,6 +260,22 @@ def _positive(value: Any, path: str) -> float:
     v = _float(value, path)
     if v <= 0:
         raise SceneError(path, f"must be > 0, got {v:g}")
+    return v
+
+
+#: the lightest density a layer can have, kg/m^3 (SI throughout: below it a density was
+#: given in g/cm^3 or t/m^3, and the soil's stresses acted a thousand times stronger)
+DENSITY_MIN = 100.0
+
+
+def _density(value: Any, path: str) -> float:
+    v = _positive(value, path)
+    if v < DENSITY_MIN:
+        raise SceneError(
+            path,
+            f"is in kg/m^3 and must be at least {DENSITY_MIN:g}, got {v:g} (a density in "
+            f"g/cm^3 or t/m^3? {v:g} of those is {1000 * v:g} kg/m^3)",
+        )
     return v
 
 
@@ -586,7 +602,7 @@ def _parse_water(
     if "manning" in wt:
         kw["manning"] = _nonneg(wt["manning"], "water.manning")
     if "density" in wt:
-        kw["density"] = _positive(wt["density"], "water.density")
+        kw["density"] = _density(wt["density"], "water.density")
     parsed = _parse_regions(wt, "water", dim, extent, base_dir, check_files)
     return WaterLayer(spacing=spacing, regions=parsed, **kw)
 
@@ -799,7 +815,7 @@ def _parse_soil(
         "regions": _parse_regions(st, "soil", dim, extent, base_dir, check_files),
     }
     if "density" in st:
-        kw["density"] = _positive(st["density"], "soil.density")
+        kw["density"] = _density(st["density"], "soil.density")
     if "drag" in st:
         kw["drag"] = _nonneg(st["drag"], "soil.drag")
     if "curvature" in st:

@@ -386,24 +386,30 @@ class Simulation:
         the deepest particle of each layer, or an open line's highest level), the
         lowest ground on a lattice of the extent (4097 points in 1D, 257 x 257 in 2D)
         and the fastest seeded particle.  Computed before the particles are shared
-        out, so every rank and every restart has the same; (inf, -inf, inf) with an
-        inflow (it brings in the speed of its discharge): no bound."""
+        out, so every rank and every restart has the same; (inf, -inf, inf) for a
+        scene with no particle and no inflow: no bound.  An inflow adds what it brings
+        in as the run goes (:meth:`speed_bound`); with no particle seeded the surface
+        is its level alone."""
         seeded = [lay for lay in self.layers.values() if lay.n]
-        if self.scene.inflow or not seeded:
+        if not seeded and not self.scene.inflow:
             return math.inf, -math.inf, math.inf
-        ground = max(float(self.terrain.elevation(lay.x).max()) for lay in seeded)
-        levels = [
+        tops = [
             max(lv for _, lv in o.level) if isinstance(o.level, tuple) else float(o.level)
             for o in self.scene.open
         ]
-        z_top = max([ground + sum(float(lay.h.max()) for lay in seeded), *levels])
+        ground = math.inf  # no particle: the lattice alone gives the lowest ground
+        if seeded:
+            ground = max(float(self.terrain.elevation(lay.x).max()) for lay in seeded)
+            tops.append(ground + sum(float(lay.h.max()) for lay in seeded))
         axes = [np.linspace(lo, hi, 4097 if self.dim == 1 else 257) for lo, hi in self.extent]
         lattice = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
         z = self.terrain.elevation(lattice)
         z_low = float(np.min(z[np.isfinite(z)], initial=ground))
+        v0 = 0.0
         with np.errstate(over="ignore"):  # a seeded speed beyond 1e154 m/s: no bound
-            v0 = max(float(np.sqrt(np.max(np.sum(lay.v**2, axis=1)))) for lay in seeded)
-        return z_top, z_low, v0
+            for lay in seeded:
+                v0 = max(v0, float(np.sqrt(np.max(np.sum(lay.v**2, axis=1)))))
+        return max(tops, default=-math.inf), z_low, v0
 
     def speed_bound(self, z_low: float = math.inf) -> float:
         """The largest speed a particle can reach without the run having gone unstable
@@ -423,8 +429,17 @@ class Simulation:
         above that.  A dry slide coming to rest on a floor with its depth safeguard
         off gained energy without limit (112 m/s off a 5.8 m drop) and the run
         completed; :meth:`step` now fails above this speed.
+
+        An inflow raises :math:`z_{top}` to the highest level it has fed in (the bed
+        at its middle plus :math:`h_{in}`) and the start speed to its fastest
+        :math:`u_{in}`, so far (:class:`parsph.open_boundaries.InflowLine`): with no
+        bound at all, a 2D bore squeezed on a bank grew a particle 92 m deep running
+        at 30 m/s in a 0.4 m channel, and the run completed.
         """
         z_top, z_lattice, v0 = self._speed
+        ob = self.open.get("water")
+        for inf in ob.inflows if ob is not None else ():  # the same on every rank
+            z_top, v0 = max(z_top, inf.level_max), max(v0, inf.speed_max)
         drop = max(z_top - min(z_lattice, z_low), 0.0)
         return 2.0 * math.sqrt(2.0 * self.g * drop) + v0
 

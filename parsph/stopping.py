@@ -47,10 +47,17 @@ def compile_count() -> int:
 
 
 def parse_walltime(text: str) -> float:
-    """Seconds of ``[[D-]HH:]MM:SS`` or plain seconds (SLURM's ``--time`` forms)."""
+    """Seconds of a wall time: ``HH:MM:SS``, ``MM:SS``, plain seconds, or with days
+    SLURM's ``D-HH``, ``D-HH:MM``, ``D-HH:MM:SS``.
+
+    With a day count the fields are read as SLURM's ``--time`` reads them (``1-12``
+    is a day and 12 hours; it was read as a day and 12 seconds).  Without one a plain
+    number is seconds, not SLURM's minutes, as ``--walltime-margin``'s."""
     given = text = str(text).strip()
-    bad = ValueError(f"wall time must be [[D-]HH:]MM:SS or seconds, got {given!r}")
-    days = 0
+    bad = ValueError(
+        f"wall time must be HH:MM:SS, MM:SS, seconds, D-HH, D-HH:MM or D-HH:MM:SS, got {given!r}"
+    )
+    days = None
     try:
         if "-" in text:
             d, text = text.split("-", 1)
@@ -58,12 +65,28 @@ def parse_walltime(text: str) -> float:
         parts = [float(p) for p in text.split(":")]
     except ValueError:
         raise bad from None
-    if days < 0 or not 1 <= len(parts) <= 3 or not all(0 <= p < math.inf for p in parts):
+    if (days is not None and days < 0) or not 1 <= len(parts) <= 3:
         raise bad
+    if not all(0 <= p < math.inf for p in parts):
+        raise bad
+    if days is not None:  # D-HH[:MM[:SS]]: the first field is hours
+        parts = parts + [0.0] * (3 - len(parts))
     seconds = 0.0
     for p in parts:
         seconds = seconds * 60 + p
-    return days * 86400 + seconds
+    return (days or 0) * 86400 + seconds
+
+
+def _launcher_rank() -> int:
+    """This process's MPI rank as the launcher tells it (MPICH/Hydra, Open MPI, SLURM),
+    0 if none does."""
+    import os
+
+    for key in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "SLURM_PROCID"):
+        value = os.environ.get(key, "")
+        if value.isdigit():
+            return int(value)
+    return 0
 
 
 class StopRequest:
@@ -75,6 +98,10 @@ class StopRequest:
     def __init__(self) -> None:
         self.signal: str | None = None
         self._old: dict = {}
+        #: whether the Ctrl-C notice is printed here: on rank 0 only (every rank of an
+        #: ``mpiexec`` job gets the SIGINT, and each printed it); the launcher's rank
+        #: variable until the caller knows the seam
+        self.say = _launcher_rank() == 0
 
     @property
     def requested(self) -> bool:
@@ -90,12 +117,13 @@ class StopRequest:
                 raise KeyboardInterrupt
             import sys
 
-            print(
-                "parsph: Ctrl-C: stopping after this step with a checkpoint "
-                "(Ctrl-C again to interrupt at once)",
-                file=sys.stderr,
-                flush=True,
-            )
+            if self.say:
+                print(
+                    "parsph: Ctrl-C: stopping after this step with a checkpoint "
+                    "(Ctrl-C again to interrupt at once)",
+                    file=sys.stderr,
+                    flush=True,
+                )
         self.request(name)
 
     def install(self) -> StopRequest:

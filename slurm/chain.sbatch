@@ -13,8 +13,12 @@
 # checkpoints and stops ("checkpointed").  When OUT/summary.json says "completed" the
 # job cancels its successor; "failed" cancels it too and the chain stops with an
 # error, as does an exit status of 2 (parsph refused its input or the output folder:
-# the error is in the job's log).  A job whose successor could not be queued, and
-# whose run did not finish, exits 1.  At most CHAIN_MAX jobs (20).  A completed run
+# the error is in the job's log).  A summary counts only if this job's run wrote it
+# or the run exited 0 (with nothing to do): a run that crashed (exit 1-127) without
+# writing one stops the chain with an error, whatever an earlier job's summary says;
+# one killed by a signal (exit >= 128) leaves it to the successor.  A job whose
+# successor could not be queued, or the last of CHAIN_MAX jobs (20), exits 1 when its
+# run did not finish.  A completed run
 # resubmitted with a later end time (--set scene.t_end=T in PARSPH_ARGS) goes on from
 # its newest checkpoint; with the same end time parsph does nothing.
 #
@@ -82,6 +86,7 @@ if [ "$CHAIN_INDEX" -lt "$CHAIN_MAX" ]; then
     fi
 else
     echo "parsph chain: job $CHAIN_INDEX is the last one allowed (CHAIN_MAX=$CHAIN_MAX)"
+    queued=no
 fi
 
 pid=
@@ -92,6 +97,8 @@ forward() {
 trap 'forward USR1' USR1
 trap 'forward TERM' TERM
 
+stamp=$(mktemp)  # a summary older than this is an earlier job's
+trap 'rm -f "$stamp"' EXIT
 # shellcheck disable=SC2086
 srun --ntasks="${SLURM_NTASKS:-1}" --cpus-per-task="$threads" \
     $PARSPH run "$SCENE" --out "$OUT" --threads "$threads" --resume ${PARSPH_ARGS:-} &
@@ -104,10 +111,21 @@ while true; do
 done
 
 s=$(status)
+if [ "$rc" -ne 0 ] && ! [ "$OUT/summary.json" -nt "$stamp" ]; then
+    s=none  # the summary there is an earlier job's: it says nothing of this run
+fi
 echo "parsph chain: run exited with $rc, status $s"
 if [ "$rc" -eq 2 ]; then  # parsph refused its input: every successor would too
     [ -n "$next" ] && scancel "$next"
     exit 2
+fi
+if [ "$s" = none ] && [ "$rc" -ne 0 ] && [ "$rc" -lt 128 ]; then
+    # a crash (a traceback, an MPI abort), not a time limit: a successor would
+    # resume from the same checkpoint and crash alike
+    echo "parsph chain: ERROR: the run crashed (exit $rc) without writing a summary;" \
+        "the chain stops: the error is above in this log"
+    [ -n "$next" ] && scancel "$next"
+    exit 1
 fi
 case "$s" in
     completed | failed)
@@ -117,7 +135,7 @@ case "$s" in
         ;;
     *)
         if [ "$queued" = no ]; then
-            echo "parsph chain: the run is not finished and no successor is queued:" \
+            echo "parsph chain: ERROR: the run is not finished and no successor is queued:" \
                 "resubmit the chain to go on from the newest checkpoint"
             exit 1
         fi

@@ -243,6 +243,10 @@ def test_walltime_parsing_and_clock():
     assert parse_walltime("01:02:03") == 3723
     assert parse_walltime("2-00:00:10") == 2 * 86400 + 10
     assert parse_walltime("90") == 90
+    # with days, SLURM's forms: D-HH, D-HH:MM (1-12 was a day and 12 seconds)
+    assert parse_walltime("1-12") == 86400 + 12 * 3600
+    assert parse_walltime("1-12:30") == 86400 + 12 * 3600 + 30 * 60
+    assert parse_walltime("05:30") == 330
     for bad in ("1:2:3:4", "abc", "-00:01:00", "nan", "1:inf", "1-"):
         with pytest.raises(ValueError, match="wall time must be"):
             parse_walltime(bad)
@@ -1188,3 +1192,36 @@ def test_mpi_failed_checkpoint_does_not_hang(tmp_path_factory, writer):
     assert s["status"] == "completed" and not list_checkpoints(base / "a")
     s = run(_odd_scene(), base / "b", seam=_mpi_seam(), progress=False, stop=StopAfter(5))
     assert comm.allgather(s["status"]) == ["failed"] * comm.size
+
+
+def test_a_checkpoint_time_below_the_rounding_of_t_does_not_hang(tmp_path):
+    """``--checkpoint-every-time 1e-20``: the next checkpoint time was found by adding
+    the interval until past t, which never ended once it was below t's rounding (the
+    run hung at 100 % CPU, deaf to SIGTERM).  Each step now writes one."""
+    short = dict(DAM[1], **{"scene.t_end": "0.05", "output.every": "0"})
+    s = _run((DAM[0], short), tmp_path / "tiny", checkpoints=CheckpointPolicy(every_time=1e-20))
+    assert s["status"] == "completed"
+    assert len(list_checkpoints(tmp_path / "tiny" / "checkpoints")) == 3  # keep 3
+
+
+def test_a_disk_without_room_costs_the_checkpoints_and_snapshots_not_the_run(
+    tmp_path, monkeypatch, capsys
+):
+    """A full disk met by HDF5 as it flushed crashed the process (tracebacks, then a
+    segmentation fault, no summary).  The room is now asked before a file is opened:
+    the checkpoint or snapshot is not written, with a warning, and the run goes on."""
+    import shutil
+
+    real = shutil.disk_usage
+
+    def nearly_full(path):
+        return real(path)._replace(free=50_000)
+
+    monkeypatch.setattr(shutil, "disk_usage", nearly_full)
+    s = _run(DAM, tmp_path / "full", checkpoints=CheckpointPolicy(every_steps=5))
+    assert s["status"] == "completed"
+    assert not list_checkpoints(tmp_path / "full" / "checkpoints")
+    assert not list((tmp_path / "full" / "snapshots").glob("*.h5"))
+    err = capsys.readouterr().err
+    assert "not written" in err and "MB free on the disk" in err
+    assert err.count("warning: snapshot") == 5  # t = 0, 0.1, 0.2, 0.3 and the end

@@ -328,3 +328,22 @@ def test_a_region_beyond_a_closed_wall_is_refused_however_far_from_it():
     d["water"]["regions"].append({"kind": "box", "lo": [32, 0], "hi": [40, 10], "level": 1.0})
     d["soil"]["regions"][0] |= {"lo": [34, 3], "hi": [38, 7]}
     Simulation(scene_from_dict(d))
+
+
+@pytest.mark.parametrize("layer", ["soil", "water"])
+def test_a_density_in_other_units_than_kg_per_m3_is_refused(layer):
+    """A dry soil of density 2.0 (g/cm^3 for 2000 kg/m^3) was accepted, and its yield
+    stress, turbulence and viscosity acted a thousand times stronger."""
+    d = {
+        "scene": {"name": "units", "dim": 1, "t_end": 1.0},
+        "terrain": {"extent": [[0.0, 20.0]], "expr": "0.0"},
+        layer: {
+            "spacing": 0.25,
+            "density": 2.0,
+            "regions": [{"kind": "box", "lo": [0.0], "hi": [5.0], "depth": 0.5}],
+        },
+    }
+    with pytest.raises(SceneError, match=f"{layer}.density.*kg/m\\^3.*2000 kg/m\\^3"):
+        scene_from_dict(d)
+    d[layer]["density"] = 1610.0
+    assert getattr(scene_from_dict(d), layer).density == 1610.0

@@ -1179,3 +1179,24 @@ def test_a_dem_beyond_the_scene_extent_is_looked_up_where_it_has_data(tmp_path):
     assert np.array_equal(sim.elevation_past_edge(p), sim.elevation(p))
     assert np.allclose(sim.elevation(p), -0.5 * p[:, 0])
     assert sim.elevation_past_edge(np.array([[4.5, 1.0]]))[0] == sim.elevation([[4.0, 1.0]])[0]
+
+
+def test_a_scene_with_an_inflow_has_a_speed_bound_of_what_it_brought_in():
+    """An inflow switched the speed bound off: a 2D bore squeezed on a bank grew a
+    particle 92 m deep running at 30 m/s in a 0.4 m channel, and the run completed.
+    The bound now counts the inflow's highest level and fastest speed so far."""
+    from parsph.simulation import SimulationError
+
+    sim = Simulation(resolve("inflow-channel", {"params.spacing": "0.08"}).scene)
+    for _ in range(20):
+        sim.step()
+    (inf,) = sim.open["water"].inflows
+    z_top, z_low, v0 = sim._speed
+    assert math.isfinite(inf.level_max) and inf.speed_max > 0.0
+    top, start = max(z_top, inf.level_max), max(v0, inf.speed_max)
+    bound = 2.0 * math.sqrt(2.0 * sim.g * (top - z_low)) + start
+    assert sim.speed_bound() == pytest.approx(bound, rel=1e-12)
+    assert bound < 20.0  # 10.3 m/s: a fall from the inflow's level, 1.11 m, and 0.99 m/s in
+    sim.water.v[len(sim.water.v) // 2, 0] = 1.5 * bound
+    with pytest.raises(SimulationError, match="times what the scene's energy allows"):
+        sim.step()

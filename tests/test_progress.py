@@ -45,3 +45,19 @@ def test_disabled_progress_writes_nothing():
     bar.note("x")
     bar.close()
     assert out.getvalue() == ""
+
+
+def test_a_stream_that_cannot_take_the_progress_ends_it_not_the_run():
+    """``parsph run | head -1``: the closed pipe's BrokenPipeError ended the run with no
+    summary, gauges or snapshot; now the reporting stops and the run goes on."""
+
+    class Closed(io.StringIO):
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+    p = Progress(t_end=1.0, stream=Closed(), log_every=0.0)
+    p.update(0.1, 0.01, 10, 1)  # no exception
+    assert not p.enabled
+    p.note("checkpoint written")
+    p.update(0.2, 0.01, 10, 2, force=True)
+    p.close()

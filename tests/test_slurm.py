@@ -229,6 +229,40 @@ def test_a_chain_whose_successor_cannot_be_queued_fails_if_unfinished(tmp_path):
     assert "resubmit the chain" in logs, logs
 
 
+def test_the_last_job_a_chain_allows_fails_if_its_run_is_unfinished(tmp_path):
+    """CHAIN_MAX reached with the run checkpointed: the job exited 0 and said nothing,
+    as if a successor would go on; now it exits 1 and says to resubmit."""
+    out = tmp_path / "run"
+    env = _chain_env(tmp_path, out, CHAIN_MAX="1")
+    q = tmp_path / "slurm"
+    chain = [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")]
+    subprocess.run(chain, env=env, capture_output=True, check=True)
+    ran = schedule(q, tmp_path, warn=_warn_after_first_checkpoint(out))
+    logs = "\n".join(j["log"] for j in ran)
+    assert [j["rc"] for j in ran] == [1], logs
+    assert "last one allowed" in logs and "status checkpointed" in logs, logs
+    assert "resubmit the chain" in logs, logs
+
+
+def test_a_chain_does_not_read_an_earlier_jobs_summary_after_a_crash(tmp_path):
+    """A run that crashed without writing a summary (here parsph stood in for by
+    ``false``) was reported with the summary an earlier run left ("completed", exit 0),
+    or resubmitted up to CHAIN_MAX times; now the chain stops with an error."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "summary.json").write_text(json.dumps({"status": "completed"}))
+    env = _env(tmp_path, SCENE=SCENE, OUT=str(out), CHAIN_MAX="4")
+    env["PARSPH"] = "false"
+    q = tmp_path / "slurm"
+    chain = [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")]
+    subprocess.run(chain, env=env, capture_output=True, check=True)
+    ran = schedule(q, tmp_path)
+    logs = "\n".join(j["log"] for j in ran)
+    assert [j["rc"] for j in ran] == [1], logs
+    assert "status none" in logs and "crashed (exit 1)" in logs, logs
+    assert (q / "cancelled").read_text().split() == [str(ran[0]["id"] + 1)]
+
+
 def test_chain_stops_when_parsph_refuses_its_input(tmp_path):
     """A misspelled key fails every job alike (exit 2): the first job cancels its
     successor instead of queueing CHAIN_MAX jobs that each fail at once."""

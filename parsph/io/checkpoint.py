@@ -464,6 +464,12 @@ def write_checkpoint(
     if problem is not None:
         raise CheckpointError(problem)
     plan = _particle_plan(seam, layers)
+    if seam.is_root:
+        problem = _short_of_space(folder, final, plan, trees)
+    if seam.size > 1:
+        problem = seam.bcast(problem)
+    if problem is not None:
+        raise CheckpointError(problem)
     attrs = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -491,7 +497,9 @@ def write_checkpoint(
                 upto = [p for p in list_checkpoints(folder) if checkpoint_step(p) <= step]
                 for old in upto[:-keep]:
                     old.unlink(missing_ok=True)
-    except OSError as err:  # e.g. a full disk: every rank hears of it, none hangs
+    # a full disk: every rank hears of it, none hangs (h5py raises RuntimeError when
+    # the disk fills as it flushes; only a failure to create the file is an OSError)
+    except (OSError, RuntimeError) as err:
         problem = f"checkpoint {final} not written: {err}"
         if seam.is_root and tmp is not None:
             Path(tmp).unlink(missing_ok=True)
@@ -501,6 +509,39 @@ def write_checkpoint(
     if problem is not None:
         raise CheckpointError(problem)
     return WriteInfo(final, kind, nbytes, time.perf_counter() - t0)
+
+
+#: bytes an HDF5 file takes beyond its data: per file, per dataset (headers, attributes)
+FILE_OVERHEAD, DATASET_OVERHEAD = 1 << 16, 1 << 11
+
+
+def disk_short(folder: Path, data: int, datasets: int = 0) -> str | None:
+    """Why a file of ``data`` bytes in ``datasets`` datasets cannot be written into
+    ``folder`` (with 10 % and :data:`FILE_OVERHEAD`, :data:`DATASET_OVERHEAD` each to
+    spare), or None if its disk has the room.
+
+    Asked before an HDF5 file is opened: HDF5 meeting a full disk as it flushes
+    leaves its objects unable to close, and h5py then crashed the process (a
+    segmentation fault after pages of tracebacks, no summary written)."""
+    import shutil
+
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return None  # the write itself will say what is wrong
+    need = int(1.1 * data) + FILE_OVERHEAD + DATASET_OVERHEAD * int(datasets)
+    if free >= need:
+        return None
+    return f"{need / 1e6:.3g} MB needed, {free / 1e6:.3g} MB free on the disk of {folder}"
+
+
+def _short_of_space(folder: Path, final: Path, plan: list[_Field], trees) -> str | None:
+    """:func:`disk_short` of a checkpoint: its particle arrays and its trees."""
+    data = sum(f.total * np.dtype(f.dtype).itemsize * int(np.prod(f.tail)) for f in plan)
+    nodes = [node for tree in (trees or {}).values() for node in tree]
+    data += sum(v.nbytes for _, _, v, _ in nodes if isinstance(v, np.ndarray))
+    why = disk_short(folder, data, len(plan) + len(nodes))
+    return None if why is None else f"checkpoint {final} not written: {why}"
 
 
 def _code_version() -> str:
