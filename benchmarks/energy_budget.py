@@ -165,8 +165,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(budget(path, args.steps, args.top))
         except (CheckpointError, OSError) as e:  # a missing or damaged checkpoint
             print(f"energy_budget: {e}", file=sys.stderr)
-            failed = True  # the rows done so far are still written
-            break
+            failed = True  # the other checkpoints' rows are still written
+            continue
     keys = ["run", "checkpoint", "t", "released_J", "dEdt_measured", "dEdt_water", "dEdt_soil"]
     keys += [*[f"P_{k}" for k in TERMS], "rest"]
     args.csv.parent.mkdir(parents=True, exist_ok=True)

@@ -376,6 +376,7 @@ def _report(lines: list[str]) -> None:
         # a closed pipe: Python's flush at exit would raise again (exit code 120)
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 def _recorded_differences(out: Path, scene, base_dir: Path | None = None) -> list[str] | None:

@@ -864,9 +864,10 @@ class OpenBoundaries:
                     "parsph); restart the run from its start"
                 )
             inf.due = np.array(st["due"], float)
-            # written before the speed bound counted inflows: from the state at hand
-            inf.level_max = float(st.get("level_max", -math.inf))
-            inf.speed_max = float(st.get("speed_max", 0.0))
+            # written before the speed bound counted inflows: no bound, as the run that
+            # wrote it had (what came in before is not known)
+            inf.level_max = float(st.get("level_max", math.inf))
+            inf.speed_max = float(st.get("speed_max", math.inf))
         if self.emit is not None:
             if "emit" not in state:
                 raise ValueError(

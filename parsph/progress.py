@@ -23,7 +23,7 @@ class Progress:
     ) -> None:
         self.t_end = t_end
         self.stream = stream or sys.stdout
-        self.enabled = enabled
+        self.enabled = enabled and self.stream is not None  # None: stdout closed (>&-)
         self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
         self.log_every = log_every
         self.start = time.perf_counter()

@@ -421,6 +421,17 @@ def _gauge_record(rec) -> dict | None:
     }
 
 
+def _next_multiple(t: float, every: float) -> float:
+    """The first multiple k * every after ``t`` (or, for an ``every`` below the rounding
+    of t, the next float): adding ``every`` until past t never ended then
+    (``--checkpoint-every-time 1e-20``).  t = fl(k every) can give fl(t / every) just
+    below k, so k is checked, not trusted (a second checkpoint a step later)."""
+    k = math.floor(t / every) + 1
+    if k * every <= t:
+        k += 1
+    return max(k * every, math.nextafter(t, math.inf))
+
+
 def _copy_snapshots(source: Path, out_dir: Path, count: int) -> None:
     """Into a restart's own ``out_dir``, the snapshots ``0 .. count-1`` written before
     the checkpoint, from the folder of the run that wrote them, so that the folder
@@ -545,7 +556,12 @@ def run(
                 print(f"parsph: warning: snapshot {path} not written: {why}", file=sys.stderr)
         if vtk is not None:
             for name, lay in layers.items():
-                vtk.add(sim.t, name, lay["x"], {k: lay[k] for k in ("v", "h", "eta", "gid")})
+                try:
+                    vtk.add(sim.t, name, lay["x"], {k: lay[k] for k in ("v", "h", "eta", "gid")})
+                except OSError as err:  # not in the .pvd: the next frame takes its index
+                    print(
+                        f"parsph: warning: VTK frame of {name} not written: {err}", file=sys.stderr
+                    )
         snap_index += 1
 
     def sample():
@@ -595,8 +611,8 @@ def run(
         next_out, snap_index = rr["next_out"], rr["snap_index"]
         if policy.every_time > 0:
             stored = rr["next_checkpoint_time"]
-            k = np.floor(sim.t / policy.every_time) + 1
-            next_ck_time = stored if sim.t < stored < np.inf else k * policy.every_time
+            after = _next_multiple(sim.t, policy.every_time)
+            next_ck_time = stored if sim.t < stored < np.inf else after
         wall_before, segments = rr["wall_s"], rr["segments"] + 1
         if rec is not None and rr["gauges"] is not None:
             rec = GaugeRecorder.from_state(rr["gauges"])
@@ -643,10 +659,7 @@ def run(
             due = policy.every_steps > 0 and sim.steps % policy.every_steps == 0
             if policy.every_time > 0 and sim.t >= next_ck_time:
                 due = True
-                # the next multiple after t: adding every until past t never ended once
-                # every was below the rounding of t (--checkpoint-every-time 1e-20)
-                k = np.floor(sim.t / policy.every_time) + 1
-                next_ck_time = max(k * policy.every_time, np.nextafter(sim.t, np.inf))
+                next_ck_time = _next_multiple(sim.t, policy.every_time)
             if policy.every_wall > 0:
                 due = seam.any(time.perf_counter() - wall_last_ck >= policy.every_wall) or due
             if sim.t < scene.t_end and (due or halt):
@@ -679,19 +692,30 @@ def run(
         status, message = "failed", str(err)
         if off_dem:
             message = f"a particle left the terrain ({err}); walls or open lines keep it in"
+        # a check's time and position are those of the state it rejected; the particles
+        # kept are the last ones accepted (a time the message did not give)
+        message += f" (failure.h5 holds the particles at t={sim.t:.6g} s, step {sim.steps})"
         # off the DEM there is no Z or surface: the particles' own fields
         layers = (
             {n: lay.sort_by_gid() for n, lay in sim.layers.items()} if off_dem else _layers_out(sim)
         )
         if root:
-            write_snapshot_h5(
-                out_dir / "failure.h5",
-                t=sim.t,
-                step=sim.steps,
-                dim=sim.dim,
-                layers=layers,
-                attrs={"message": message},
-            )
+            arrays = [a for lay in layers.values() for a in lay.values()]
+            why = disk_short(out_dir, sum(a.nbytes for a in arrays), len(arrays))
+            try:  # on a full disk the summary still says what failed
+                if why is None:
+                    write_snapshot_h5(
+                        out_dir / "failure.h5",
+                        t=sim.t,
+                        step=sim.steps,
+                        dim=sim.dim,
+                        layers=layers,
+                        attrs={"message": message},
+                    )
+            except (OSError, RuntimeError) as e:
+                why = str(e)
+            if why is not None:
+                message += f"; failure.h5 not written: {why}"
     finally:
         bar.close()
     wall = wall_before + time.perf_counter() - wall0

@@ -14,9 +14,9 @@
 # job cancels its successor; "failed" cancels it too and the chain stops with an
 # error, as does an exit status of 2 (parsph refused its input or the output folder:
 # the error is in the job's log).  A summary counts only if this job's run wrote it
-# or the run exited 0 (with nothing to do): a run that crashed (exit 1-127) without
-# writing one stops the chain with an error, whatever an earlier job's summary says;
-# one killed by a signal (exit >= 128) leaves it to the successor.  A job whose
+# or the run exited 0 (with nothing to do): a run that ended otherwise without writing
+# one, unless this job had forwarded SLURM's stop signal to it, crashed, and the chain
+# stops with an error, whatever an earlier job's summary says.  A job whose
 # successor could not be queued, or the last of CHAIN_MAX jobs (20), exits 1 when its
 # run did not finish.  A completed run
 # resubmitted with a later end time (--set scene.t_end=T in PARSPH_ARGS) goes on from
@@ -90,8 +90,10 @@ else
 fi
 
 pid=
+signalled=no
 forward() {
     echo "parsph chain: SIG$1, asking the run to checkpoint and stop"
+    signalled=yes
     [ -n "$pid" ] && kill "-$1" "$pid" 2>/dev/null
 }
 trap 'forward USR1' USR1
@@ -119,9 +121,10 @@ if [ "$rc" -eq 2 ]; then  # parsph refused its input: every successor would too
     [ -n "$next" ] && scancel "$next"
     exit 2
 fi
-if [ "$s" = none ] && [ "$rc" -ne 0 ] && [ "$rc" -lt 128 ]; then
-    # a crash (a traceback, an MPI abort), not a time limit: a successor would
-    # resume from the same checkpoint and crash alike
+if [ "$s" = none ] && [ "$rc" -ne 0 ] && [ "$signalled" = no ]; then
+    # a crash (a traceback, an MPI abort, a segmentation fault, out of memory), not a
+    # stop this job asked for: a successor would resume from the same checkpoint
+    # and crash alike
     echo "parsph chain: ERROR: the run crashed (exit $rc) without writing a summary;" \
         "the chain stops: the error is above in this log"
     [ -n "$next" ] && scancel "$next"

@@ -1197,11 +1197,31 @@ def test_mpi_failed_checkpoint_does_not_hang(tmp_path_factory, writer):
 def test_a_checkpoint_time_below_the_rounding_of_t_does_not_hang(tmp_path):
     """``--checkpoint-every-time 1e-20``: the next checkpoint time was found by adding
     the interval until past t, which never ended once it was below t's rounding (the
-    run hung at 100 % CPU, deaf to SIGTERM).  Each step now writes one."""
-    short = dict(DAM[1], **{"scene.t_end": "0.05", "output.every": "0"})
-    s = _run((DAM[0], short), tmp_path / "tiny", checkpoints=CheckpointPolicy(every_time=1e-20))
-    assert s["status"] == "completed"
-    assert len(list_checkpoints(tmp_path / "tiny" / "checkpoints")) == 3  # keep 3
+    run hung at 100 % CPU, deaf to SIGTERM).  Each step now writes one.  Run in a
+    process of its own, so that the old code fails on the timeout, not hangs."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "tiny"
+    sets = ["--set", "water.spacing=0.1", "--set", "scene.t_end=0.05"]
+    cmd = [sys.executable, "-m", "parsph", "run", "dam-break-dry", "--out", str(out), "--quiet"]
+    cmd += [*sets, "--checkpoint-every-time", "1e-20"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    assert len(list_checkpoints(out / "checkpoints")) == 3  # keep 3
+
+
+def test_the_next_checkpoint_time_is_the_next_multiple_however_t_rounds():
+    """A step ending on t = fl(k e) (an output time with output.every = e) can give
+    fl(t / e) just below k: the next time came out at t itself, and a second
+    checkpoint was written a step later (47 instead of 42 to 30 s at e = 0.7)."""
+    from parsph.run import _next_multiple
+
+    for e in (0.1, 0.7, 0.3):
+        for k in range(1, 500):
+            t = k * e
+            assert t < _next_multiple(t, e) == pytest.approx((k + 1) * e, rel=1e-12)
+    assert _next_multiple(1.0, 1e-20) == math.nextafter(1.0, 2.0)
 
 
 def test_a_disk_without_room_costs_the_checkpoints_and_snapshots_not_the_run(

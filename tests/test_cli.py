@@ -698,3 +698,23 @@ def test_the_reservoir_example_runs(tmp_path):
     assert s["metrics"]["mass_rel_change"] == {"water": 0.0, "soil": 0.0}
     assert len((out / "gauges.csv").read_text().splitlines()[0].split(",")) == 1 + 9 * 4
     assert len(list((out / "maxima").glob("*.asc"))) == 5
+
+
+def test_a_closed_pipe_on_stdout_loses_no_result(tmp_path):
+    """``parsph run | head -1``: the progress line's BrokenPipeError ended the run with
+    no summary, gauges or snapshot (exit 1); the run now completes and exits 0."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "piped"
+    cmd = [sys.executable, "-m", "parsph", "run", "dam-break-dry", "--out", str(out)]
+    cmd += ["--set", "water.spacing=0.05", "--set", "scene.t_end=0.5"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.read(1)
+    proc.stdout.close()  # as head does once it has its line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0, err
+    assert "Traceback" not in err, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    assert (out / "gauges.csv").exists()

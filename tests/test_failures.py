@@ -35,6 +35,12 @@ def test_nan_is_detected_and_reported(tmp_path, monkeypatch):
     assert "non-finite" in s["message"] and "gid=" in s["message"]
     assert "water momentum" in s["message"]
     assert (out / "failure.h5").exists()
+    # the message's t is the rejected state's; it names the one failure.h5 holds
+    import h5py
+
+    with h5py.File(out / "failure.h5") as h5:
+        t, step = float(h5.attrs["t"]), int(h5.attrs["step"])
+    assert f"failure.h5 holds the particles at t={t:.6g} s, step {step})" in s["message"]
 
 
 def test_an_overflowing_speed_fails_instead_of_stalling(tmp_path, monkeypatch):

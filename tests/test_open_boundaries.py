@@ -1200,3 +1200,9 @@ def test_a_scene_with_an_inflow_has_a_speed_bound_of_what_it_brought_in():
     sim.water.v[len(sim.water.v) // 2, 0] = 1.5 * bound
     with pytest.raises(SimulationError, match="times what the scene's energy allows"):
         sim.step()
+    # a checkpoint written before the bound counted inflows: no bound, as its run had
+    state = sim.checkpoint_state()["open_water"]
+    for st in state["inflows"]:
+        del st["level_max"], st["speed_max"]
+    sim.open["water"].restore_state(state, sim.seam)
+    assert sim.speed_bound() == math.inf

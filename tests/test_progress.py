@@ -61,3 +61,13 @@ def test_a_stream_that_cannot_take_the_progress_ends_it_not_the_run():
     p.note("checkpoint written")
     p.update(0.2, 0.01, 10, 2, force=True)
     p.close()
+
+
+def test_a_stdout_closed_from_the_start_reports_nothing(monkeypatch):
+    """``parsph run ... >&-``: sys.stdout is None, and the first update raised."""
+    monkeypatch.setattr("sys.stdout", None)
+    p = Progress(t_end=1.0, log_every=0.0)
+    assert not p.enabled
+    p.update(0.1, 0.01, 10, 1)
+    p.note("nothing")
+    p.close()
