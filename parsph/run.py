@@ -476,13 +476,17 @@ def run(
     resolved : Resolved
         The scene (from :func:`resolve`, or :func:`resolve_checkpoint` on restart).
     out_dir : Path
-        Output folder.
+        Output folder.  Not checked: files of an earlier run there (snapshots of
+        other indices, checkpoints) stay beside this run's.  ``parsph run`` refuses
+        such a folder unless told ``--resume`` or ``--overwrite``
+        (:func:`previous_run` lists what it finds); from Python, give a new folder.
     seam : Seam, optional
         Parallel seam (serial by default).
     progress : bool
         Progress bar on rank 0.
     threads : int
-        Numba threads per rank (reported in the summary).
+        Numba threads per rank, as reported in the summary: the caller sets them
+        (``numba.set_num_threads``, as ``parsph run --threads`` does); this does not.
     checkpoints : CheckpointPolicy, optional
         When to write checkpoints into ``out_dir/checkpoints`` (default: only on a stop).
     restart : Checkpoint, optional

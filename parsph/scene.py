@@ -244,7 +244,11 @@ class Output:
 
 @dataclass(frozen=True)
 class Scene:
-    """A complete, validated scene."""
+    """A complete scene, validated when :func:`parsph.scene_io.load_scene` or
+    :func:`parsph.scene_io.scene_from_dict` built it.  ``dataclasses.replace`` makes a
+    scene that is not checked again (a cfl of 1.5 ran, and its checkpoints then
+    failed to restart): change the dictionary, or pass the replaced scene through
+    ``load_scene(scene_to_toml(scene))``."""
 
     name: str
     dim: int

@@ -56,6 +56,25 @@ LOAD_RAMP = 0.5  # the water's load on the soil fades where its Shepard sum fall
 BED_MEMO = 3  # bed gradients kept for the position sets last asked for (bed_gradient)
 
 
+def _points(points, dim: int) -> np.ndarray:
+    """``points`` as an (n, dim) array: (n, dim) as given, (n,) in 1D, (dim,) as one
+    point; any other shape raises ValueError (a reshape read a (2, n) stack of x
+    and y rows as n points elsewhere)."""
+    pts = np.asarray(points, float)
+    if pts.size == 0:
+        return pts.reshape(0, dim)
+    if pts.ndim == 2 and pts.shape[1] == dim:
+        return pts
+    if pts.ndim == 1 and (dim == 1 or len(pts) == dim):
+        return pts.reshape(-1, dim)
+    if pts.ndim == 0 and dim == 1:
+        return pts.reshape(1, 1)
+    raise ValueError(
+        f"points of shape {pts.shape} in {dim}D: give (n, {dim})"
+        + (" (an (n,) array in 1D)" if dim == 1 else f", or ({dim},) for one point")
+    )
+
+
 def _vhv(hess: np.ndarray, v: np.ndarray) -> np.ndarray:
     """:math:`v^T H v` per particle, H (n, d, d), v (n, d)."""
     return np.einsum("na,nab,nb->n", v, hess, v)
@@ -1149,7 +1168,13 @@ class Simulation:
         )  # fmt: skip
 
     def step(self, t_stop: float | None = None) -> float:
-        """Advance one step (not past ``t_stop``); returns the step size."""
+        """Advance one step (not past ``t_stop``, which must lie after :attr:`t`);
+        returns the step size."""
+        if t_stop is not None and not t_stop > self.t:  # NaN too
+            raise ValueError(
+                f"t_stop = {t_stop!r} s is not after the simulation's time t = {self.t!r} s: "
+                "a step would run backwards or stand still"
+            )
         s0 = {name: (lay.x, lay.v, lay.h) for name, lay in self.layers.items()}
         r0 = self.rates(s0)
         dt_cfl = self.num.cfl * self.seam.min(self._dt_local)
@@ -1339,9 +1364,10 @@ class Simulation:
         self._check_on_terrain(name, x, x_old)
 
     # ------------------------------------------------------------------ diagnostics
-    def volume(self, name: str = "water") -> float:
-        """Total volume of layer ``name``, global."""
-        lay = self.layers[name]
+    def volume(self, name: str | None = None) -> float:
+        """Total volume of layer ``name`` (default: the water, or the soil of a dry
+        landslide), global."""
+        lay = self.layers[name or self._default_layer()]
         return self.seam.ordered_total(lay.gid, lay.V)
 
     def open_volumes(self, name: str = "water") -> tuple[float, float]:
@@ -1369,11 +1395,13 @@ class Simulation:
 
         .. math::  f(x) = \\sum_j A_j f_j W(x - x_j, l_j) / \\sum_j A_j W(x - x_j, l_j)
 
+        ``points``: shape (n, dim), or in 1D (n,), or one point (dim,); other shapes
+        are refused (a (2, n) stack of x and y rows was read as n other points).
         ``name`` defaults to the water (the soil in a dry-landslide scene).
         """
-        name = name or ("water" if self.water is not None else "soil")
+        name = name or self._default_layer()
         lay = self.layers[name]
-        pts = np.asarray(points, float).reshape(-1, self.dim)
+        pts = _points(points, self.dim)
         nq = 2 + self.dim
         out = np.full((len(pts), nq), np.nan)
         if len(pts) == 0:
@@ -1458,12 +1486,18 @@ class Simulation:
         scale = np.sqrt(self.g * (h_w + s.h)) + np.abs(u_w).max(axis=1) + np.abs(s.v).max(axis=1)
         return np.where((den > 0.0) & (growth > 1e-6 * scale), growth, 0.0)
 
-    def surface(self, name: str = "water") -> np.ndarray:
-        """Top of layer ``name`` at its particles: Z (+ h_s) + h for water, Z + h_s for soil.
+    def _default_layer(self) -> str:
+        """The layer a call names by default: the water, or the soil of a dry landslide."""
+        return "water" if self.water is not None else "soil"
+
+    def surface(self, name: str | None = None) -> np.ndarray:
+        """Top of layer ``name`` (default: :meth:`_default_layer`) at its particles:
+        Z (+ h_s) + h for water, Z + h_s for soil.
 
         Collective (the soil under the water comes from every rank); computed once
         per state (:meth:`_reuse`), a new array each call.
         """
+        name = name or self._default_layer()
         lay = self.layers[name]
         deps = (lay.x, lay.h)
         under = name == "water" and self.soil is not None
@@ -1542,8 +1576,8 @@ class Simulation:
             lay = self.layers[name]
             if set(arrays) != set(lay.arrays()):
                 raise ValueError(f"checkpoint arrays of {name}: {sorted(arrays)}")
-            for key, a in arrays.items():
-                setattr(lay, key, np.ascontiguousarray(a, dtype=getattr(lay, key).dtype))
+            for key, a in arrays.items():  # a copy: the caller's arrays stay its own
+                setattr(lay, key, np.array(a, dtype=getattr(lay, key).dtype, order="C"))
         self._distribute()  # every rank read every particle: keep this rank's share
         for k in self.CHECKPOINT_ATTRS:
             setattr(self, k, state[k])

@@ -2,6 +2,9 @@
 2), not a traceback or a silent default: a scene file's ``params.centre_line``,
 built-in scene parameters, the reflection scenes' ``params.end`` and gauge names."""
 
+import math
+
+import numpy as np
 import pytest
 
 from parsph.cli import main
@@ -347,3 +350,54 @@ def test_a_density_in_other_units_than_kg_per_m3_is_refused(layer):
         scene_from_dict(d)
     d[layer]["density"] = 1610.0
     assert getattr(scene_from_dict(d), layer).density == 1610.0
+
+
+def _pond(dim: int = 1):
+    from parsph.simulation import Simulation
+
+    d = {
+        "scene": {"name": "pond", "dim": dim, "t_end": 0.2},
+        "terrain": {"extent": [[0.0, 2.0]] * dim, "expr": "0.0"},
+        "water": {
+            "spacing": 0.1,
+            "regions": [{"kind": "box", "lo": [0.0] * dim, "hi": [1.0] * dim, "depth": "0.2"}],
+        },
+    }
+    return Simulation(scene_from_dict(d))
+
+
+def test_a_step_to_a_time_not_ahead_is_refused():
+    """``step(t_stop)`` with t_stop before t ran the step backwards (dt < 0), and at t
+    itself took a step of 0 that counted; NaN was ignored."""
+    sim = _pond()
+    sim.step()
+    for t_stop in (0.0, sim.t, math.nan):
+        with pytest.raises(ValueError, match="not after the simulation's time"):
+            sim.step(t_stop)
+    assert sim.steps == 1
+
+
+def test_sample_refuses_points_of_another_shape():
+    """A (2, n) stack of x and y rows was reshaped into n other points, and sampled."""
+    sim = _pond(2)
+    xs, ys = np.meshgrid(np.linspace(0.2, 0.8, 3), np.linspace(0.2, 0.8, 4))
+    good = sim.sample(np.column_stack([xs.ravel(), ys.ravel()]))
+    assert good.shape == (12, 4) and np.isfinite(good).all()
+    assert sim.sample([0.5, 0.5]).shape == (1, 4)  # one point
+    for bad in (np.stack([xs.ravel(), ys.ravel()]), np.zeros((4, 3)) + 0.5, [0.5]):
+        with pytest.raises(ValueError, match="points of shape"):
+            sim.sample(bad)
+    assert _pond(1).sample(np.linspace(0.2, 0.8, 5)).shape == (5, 3)
+
+
+def test_restored_particles_are_the_simulations_own():
+    """``restore_state`` kept the caller's arrays: a change in one simulation changed
+    another restored from the same checkpoint, and the checkpoint's arrays."""
+    a, b = _pond(), _pond()
+    a.step()
+    layers = {"water": {k: getattr(a.water, k).copy() for k in a.water.arrays()}}
+    state = a.checkpoint_state()
+    b.restore_state(state, layers)
+    b.water.h[3] += 0.5
+    assert layers["water"]["h"][3] == a.water.h[3]
+    assert a.volume() == pytest.approx(0.2 * 1.0, rel=1e-12)  # the water by default
