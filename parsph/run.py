@@ -725,6 +725,7 @@ def run(
     wall = wall_before + time.perf_counter() - wall0
     # collective, on the run's own seam (the grids of every rank), before globalise
     max_grids = maxima.combined(seam) if maxima is not None else None
+    piled = sim.soil_piled()  # collective, on the run's own seam too
     sim.globalise()  # all particles on every rank: metrics and plots as in a serial run
     seam = sim.seam
     if status == "completed":
@@ -746,6 +747,10 @@ def run(
         references=refs,
         message=message,
     )
+    if piled is not None:
+        summary["warnings"] = [piled]
+        if root:
+            print(f"parsph: warning: {piled}", file=sys.stderr)
     summary["dt_min"] = sim.dt_min if np.isfinite(sim.dt_min) else sim.dt
     summary["operators"] = list(sim.operators)
     summary["segments"] = segments

@@ -277,6 +277,8 @@ class Simulation:
             self._check_wall_sides()
         seeds = self.layers.get("soil")
         self.soil_seed_depth = float(seeds.h.max()) if seeds is not None and seeds.n else 0.0
+        #: the deepest soil particle so far on this rank (:meth:`soil_piled`)
+        self.soil_h_max = self.soil_seed_depth
         self._speed = self._speed_scales()  # from every seeded particle, on every rank
         # every rank seeded every particle (same gids everywhere); keep this rank's share
         self._distribute()
@@ -461,6 +463,27 @@ class Simulation:
             z_top, v0 = max(z_top, inf.level_max), max(v0, inf.speed_max)
         drop = max(z_top - min(z_lattice, z_low), 0.0)
         return 2.0 * math.sqrt(2.0 * self.g * drop) + v0
+
+    def soil_piled(self) -> str | None:
+        """A warning when the soil has been squeezed to more than 10 times its deepest
+        seeded depth at some step of the run with ``numerics.soil_relax`` off, else
+        None.  Collective.
+
+        Such a run can complete (a 5 cm layer with a thin front running onto a floor
+        reached 8.2 m, its step 1e-4 of the first) or crawl, and no check fails: a
+        deposit may legitimately thicken, so it is said, not refused."""
+        soil = self.layers.get("soil")
+        if soil is None or self.num.soil_relax > 0.0 or not self.soil_seed_depth > 0.0:
+            return None
+        deepest = self.seam.max(self.soil_h_max)
+        if not deepest > 10.0 * self.soil_seed_depth:
+            return None
+        return (
+            f"the soil was squeezed to {deepest:.3g} m deep, {deepest / self.soil_seed_depth:.3g} "
+            f"times its deepest seeded depth ({self.soil_seed_depth:.3g} m), with "
+            "numerics.soil_relax off: check the deposit, or set numerics.soil_relax = 1 "
+            "(README, 'Stiff-impact safeguards')"
+        )
 
     def _squeezed_soil_hint(self) -> str:
         """What to try when the step collapses with the soil piled up and its depth
@@ -1230,6 +1253,8 @@ class Simulation:
         for name, (x1, v1, h1) in s1.items():
             lay = self.layers[name]
             lay.x, lay.v, lay.h = x1, v1, h1
+        if "soil" in s1 and len(s1["soil"][2]):
+            self.soil_h_max = max(self.soil_h_max, float(s1["soil"][2].max()))
         for name, open_ in self.open.items():  # removal through open lines, inflow rows
             open_.after_step(self.layers[name], self.t, dt, self.seam.owns, s0[name][0])
         self.seam.migrate(self.layers)  # particles that crossed a cut change owner
@@ -1561,6 +1586,7 @@ class Simulation:
         floats, ints, None, dicts and arrays; see :mod:`parsph.io.checkpoint`)."""
         state = {k: getattr(self, k) for k in self.CHECKPOINT_ATTRS}
         state["volume0"] = dict(self.volume0)
+        state["soil_h_max"] = self.seam.max(self.soil_h_max)  # collective, as the parts
         for name, part in self.checkpoint_parts().items():
             state[name] = part.checkpoint_state(self.seam)
         return state
@@ -1583,5 +1609,9 @@ class Simulation:
             setattr(self, k, state[k])
         self.steps = int(self.steps)
         self.volume0 = {k: float(v) for k, v in state["volume0"].items()}
+        soil = self.layers.get("soil")
+        now = float(soil.h.max()) if soil is not None and soil.n else 0.0
+        # a checkpoint written before it was kept: the deepest soil since the restart
+        self.soil_h_max = max(float(state.get("soil_h_max", 0.0)), now, self.soil_seed_depth)
         for name, part in self.checkpoint_parts().items():
             part.restore_state(state[name], self.seam)

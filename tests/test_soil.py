@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -836,6 +837,26 @@ def _runout(**numerics) -> dict:
         "walls": [{"points": [[-3.0]]}, {"points": [[6.0]]}],
         "numerics": numerics,
     }
+
+
+def test_a_run_that_squeezes_its_soil_says_so_when_no_check_fails(tmp_path):
+    """A run can squeeze its soil without any check failing (a 5 cm layer with a thin
+    front onto a floor reached 8.2 m and completed): the summary and stderr now warn
+    when the soil was more than 10 times its seeded depth with numerics.soil_relax off.
+    ``_runout`` to 2.3 s, before it fails: 2.1 m of a 0.1 m layer (measured)."""
+    import dataclasses
+
+    from parsph.run import Resolved, run
+    from parsph.scenes import BuiltinScene
+
+    scene = dataclasses.replace(scene_from_dict(_runout()), t_end=2.3)
+    s = run(Resolved(scene, BuiltinScene()), tmp_path / "piled", progress=False)
+    assert s["status"] == "completed"
+    (warning,) = s["warnings"]
+    assert re.search(r"squeezed to 2\.\d+ m deep, 2\d\.?\d* times .*soil_relax", warning)
+    relaxed = scene_from_dict(_runout(soil_relax=1.0))
+    s = run(Resolved(relaxed, BuiltinScene()), tmp_path / "relaxed", progress=False)
+    assert s["status"] == "completed" and "warnings" not in s
 
 
 def test_a_2d_slide_running_away_on_its_floor_fails_instead_of_completing():
