@@ -1565,6 +1565,7 @@ class Simulation:
     def globalise(self) -> None:
         """Every rank gets all particles, sorted by gid, and runs serially from then on
         (end-of-run metrics and plots see exactly the serial run's arrays)."""
+        self.soil_h_max = self.seam.max(self.soil_h_max)  # the reductions turn local
         if self.seam.decomposed:
             for ob in self.open.values():
                 ob.replicate(self.seam)
@@ -1602,9 +1603,13 @@ class Simulation:
             lay = self.layers[name]
             if set(arrays) != set(lay.arrays()):
                 raise ValueError(f"checkpoint arrays of {name}: {sorted(arrays)}")
-            for key, a in arrays.items():  # a copy: the caller's arrays stay its own
-                setattr(lay, key, np.array(a, dtype=getattr(lay, key).dtype, order="C"))
+            for key, a in arrays.items():
+                setattr(lay, key, np.ascontiguousarray(a, dtype=getattr(lay, key).dtype))
         self._distribute()  # every rank read every particle: keep this rank's share
+        if not self.seam.decomposed:  # strips index them (a copy); one rank copies here,
+            for lay in self.layers.values():  # so the caller's arrays stay its own
+                for key, a in lay.arrays().items():
+                    setattr(lay, key, a.copy())
         for k in self.CHECKPOINT_ATTRS:
             setattr(self, k, state[k])
         self.steps = int(self.steps)
