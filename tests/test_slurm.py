@@ -213,34 +213,31 @@ def test_chain_completes_across_two_jobs(tmp_path):
     assert summary["status"] == "completed" and summary["t_end"] == 1.2
 
 
-def test_a_chain_whose_successor_cannot_be_queued_fails_if_unfinished(tmp_path):
-    """sbatch refuses the successor (a full queue, a wrong script path): the job runs,
-    says so, and when the run stops unfinished (checkpointed) it exits 1, not 0 as if
-    a successor would go on."""
-    out = tmp_path / "run"
-    env = _chain_env(tmp_path, out, FAKE_SBATCH_FAIL="1")
-    q = tmp_path / "slurm"
+def _chain_jobs(tmp_path: Path, env: dict, warn=None) -> tuple[list[dict], str]:
+    """Submit chain.sbatch with ``env`` and run its jobs: (the jobs, their logs)."""
     chain = [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")]
     subprocess.run(chain, env=env, capture_output=True, check=True)
-    ran = schedule(q, tmp_path, warn=_warn_after_first_checkpoint(out))
-    logs = "\n".join(j["log"] for j in ran)
-    assert [j["rc"] for j in ran] == [1], logs
-    assert "could not queue a successor" in logs and "status checkpointed" in logs, logs
-    assert "resubmit the chain" in logs, logs
+    ran = schedule(tmp_path / "slurm", tmp_path, warn=warn)
+    return ran, "\n".join(j["log"] for j in ran)
 
 
-def test_the_last_job_a_chain_allows_fails_if_its_run_is_unfinished(tmp_path):
-    """CHAIN_MAX reached with the run checkpointed: the job exited 0 and said nothing,
-    as if a successor would go on; now it exits 1 and says to resubmit."""
+@pytest.mark.parametrize(
+    "extra, said",
+    [
+        ({"FAKE_SBATCH_FAIL": "1"}, "could not queue a successor"),
+        ({"CHAIN_MAX": "1"}, "last one allowed"),
+    ],
+)
+def test_a_chain_that_cannot_go_on_fails_if_its_run_is_unfinished(tmp_path, extra, said):
+    """sbatch refuses the successor (a full queue, a wrong script path), or the job is
+    the last CHAIN_MAX allows: the job runs, says so, and when the run stops unfinished
+    (checkpointed) it exits 1, not 0 as if a successor would go on (at CHAIN_MAX it
+    exited 0 and said nothing)."""
     out = tmp_path / "run"
-    env = _chain_env(tmp_path, out, CHAIN_MAX="1")
-    q = tmp_path / "slurm"
-    chain = [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")]
-    subprocess.run(chain, env=env, capture_output=True, check=True)
-    ran = schedule(q, tmp_path, warn=_warn_after_first_checkpoint(out))
-    logs = "\n".join(j["log"] for j in ran)
+    env = _chain_env(tmp_path, out, **extra)
+    ran, logs = _chain_jobs(tmp_path, env, warn=_warn_after_first_checkpoint(out))
     assert [j["rc"] for j in ran] == [1], logs
-    assert "last one allowed" in logs and "status checkpointed" in logs, logs
+    assert said in logs and "status checkpointed" in logs, logs
     assert "resubmit the chain" in logs, logs
 
 
@@ -253,14 +250,11 @@ def test_a_chain_does_not_read_an_earlier_jobs_summary_after_a_crash(tmp_path):
     (out / "summary.json").write_text(json.dumps({"status": "completed"}))
     env = _env(tmp_path, SCENE=SCENE, OUT=str(out), CHAIN_MAX="4")
     env["PARSPH"] = "false"
-    q = tmp_path / "slurm"
-    chain = [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")]
-    subprocess.run(chain, env=env, capture_output=True, check=True)
-    ran = schedule(q, tmp_path)
-    logs = "\n".join(j["log"] for j in ran)
+    ran, logs = _chain_jobs(tmp_path, env)
     assert [j["rc"] for j in ran] == [1], logs
     assert "status none" in logs and "crashed (exit 1)" in logs, logs
-    assert (q / "cancelled").read_text().split() == [str(ran[0]["id"] + 1)]
+    cancelled = (tmp_path / "slurm" / "cancelled").read_text().split()
+    assert cancelled == [str(ran[0]["id"] + 1)]
 
 
 def test_chain_stops_when_parsph_refuses_its_input(tmp_path):
@@ -274,14 +268,11 @@ def test_chain_stops_when_parsph_refuses_its_input(tmp_path):
         PARSPH_ARGS="--set water.spacng=0.04 --quiet",
         CHAIN_MAX="4",
     )
-    q = tmp_path / "slurm"
-    chain = [str(FAKE / "sbatch"), str(REPO / "slurm" / "chain.sbatch")]
-    subprocess.run(chain, env=env, capture_output=True, check=True)
-    ran = schedule(q, tmp_path)
-    logs = "\n".join(j["log"] for j in ran)
+    ran, logs = _chain_jobs(tmp_path, env)
     assert [j["rc"] for j in ran] == [2], logs
     assert "unknown key" in logs and "spacng" in logs, logs
-    assert (q / "cancelled").read_text().split() == [str(ran[0]["id"] + 1)]
+    cancelled = (tmp_path / "slurm" / "cancelled").read_text().split()
+    assert cancelled == [str(ran[0]["id"] + 1)]
 
 
 def test_run_and_scaling_scripts(tmp_path):
