@@ -14,8 +14,9 @@ the shoreline at 1350 m and the headland to 800 m; walls at both ends (the
 left one 4 soil spacings + 20 m behind the slide, snapped so that x = 0 is a
 cell face); the slide 92 m thick (130.1 m vertical) and 37 180 m^2 per metre
 on the 45 deg slope behind x = 0, launched at 110 m/s along it; r = 1000/1610;
-Coulomb delta = 24 deg with buoyancy; the interfacial drag m_f = 0.0016 1/m
-(``--drag``); still water at level 0.  The submerged soil's pressure has its
+Coulomb delta = 24 deg with buoyancy; the interfacial drag m_f = 0.00170 1/m
+(``--drag``, the scene's :func:`parsph.scenes.lituya.form_drag`; rows before
+2026-12-25 have 0.0016); still water at level 0.  The submerged soil's pressure has its
 pore water's share (:mod:`fv_two_layer`; ``--nopore``: the equations as they
 were before 2026-12-22).
 
@@ -31,7 +32,7 @@ shows.
 Writes ``fv_lituya.csv`` in ``--out`` (default ``benchmarks/results``); a grid
 run again (same cell, order, drag, pore rule and ``--t-after``) replaces its row.
 
-    python benchmarks/fv_lituya.py [--grids 4,2,1,0.5] [--order 2] [--drag 0.0016]
+    python benchmarks/fv_lituya.py [--grids 4,2,1,0.5] [--order 2] [--drag 0.00170]
         [--t-after 40] [--nopore] [--checks]
 """
 
@@ -44,6 +45,8 @@ import time
 import numpy as np
 from bench_args import add_out, add_threads, merge_csv, positive_float, positive_floats, set_threads
 from fv_two_layer import G, TwoLayerGrid
+
+from parsph.scenes.lituya import Lituya
 
 DEPTH = 122.0  # m, still water over the floor
 WIDTH = 1350.0  # m, impact point to the headland shoreline
@@ -60,6 +63,7 @@ X_RIGHT = WIDTH + HEADLAND / TAN_HEAD
 FRONT_DEPTH = RUNUP_DEPTH = WET_DEPTH = 1.0  # m, as parsph.scenes.lituya
 RECEDE_S = 2.0
 GAUGE_X = 885.0
+DRAG = Lituya.defaults["drag"]  # 1/m, the scene's front form drag
 
 
 def bed(x: np.ndarray) -> np.ndarray:
@@ -74,7 +78,7 @@ def slope(x: np.ndarray) -> np.ndarray:
 
 
 def grid(
-    dx: float, order: int = 2, drag: float = 0.0016, delta: float = 24.0, pore: bool = True
+    dx: float, order: int = 2, drag: float = DRAG, delta: float = 24.0, pore: bool = True
 ) -> TwoLayerGrid:
     """The slide at launch and the still basin on cells of ``dx``."""
     nl, nr = int(round(-X_LEFT / dx)), int(round(X_RIGHT / dx))
@@ -107,7 +111,7 @@ def front(g: TwoLayerGrid) -> tuple[float, float]:
 
 
 def run(
-    dx: float, order: int = 2, drag: float = 0.0016, t_after: float = 40.0, pore: bool = True
+    dx: float, order: int = 2, drag: float = DRAG, t_after: float = 40.0, pore: bool = True
 ) -> dict:
     """One run to ``t_after`` s after impact: the metrics row."""
     g = grid(dx, order, drag, pore=pore)
@@ -201,7 +205,7 @@ def main() -> None:
         help="cell sizes, m (0.125 m: 5 min)",
     )
     ap.add_argument("--order", type=int, default=2, choices=(1, 2))
-    ap.add_argument("--drag", type=float, default=0.0016, help="m_f, 1/m (lituya's default)")
+    ap.add_argument("--drag", type=float, default=DRAG, help="m_f, 1/m (lituya's default)")
     ap.add_argument("--t-after", type=positive_float, default=40.0, help="s after impact")
     ap.add_argument("--nopore", action="store_true", help="K_p = kappa^2 under water too")
     ap.add_argument("--checks", action="store_true", help="the lake at rest first")

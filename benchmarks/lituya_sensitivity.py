@@ -52,6 +52,8 @@ ROWS = {
     "delta28": {"params.delta": 28},
     "drag0": {"params.drag": 0},
     "drag0.0008": {"params.drag": 0.0008},
+    # the default until 2026-12-25: an arithmetic slip in the form-drag formula
+    "drag0.0016": {"params.drag": 0.0016},
     "drag0.003": {"params.drag": 0.003},
     "half-res": {"params.soil_spacing": 4, "params.water_spacing": 8},
     "double-res": {"params.soil_spacing": 1, "params.water_spacing": 2},

@@ -34,6 +34,18 @@ def test_geometry_is_the_documented_section():
     assert sim.water.x[:, 0].min() >= 0.0
 
 
+def test_drag_is_the_front_form_drag_of_the_documented_formula():
+    """m_f = C_D s (h_s + r h_w) / (2 L_s h_w h_s) with C_D = 1, s = h_s = 92 m,
+    L_s = 37 180 m^2 / 92 m = 404 m, h_w = 122 m and r = 1000/1610: 0.00170 1/m,
+    in both cases' scenes (0.0016 until 2026-12-25, a slip in evaluating it)."""
+    s, h_w, r = 92.0, 122.0, 1000.0 / 1610.0
+    length = 30.6e6 / 823.0 / s
+    m_f = s * (s + r * h_w) / (2.0 * length * h_w * s)
+    assert m_f == pytest.approx(0.0017014, rel=1e-4)
+    for name in ("lituya", "lituya-open", "lituya-flat"):
+        assert Simulation(resolve(name).scene).drag == pytest.approx(m_f, rel=1e-12)
+
+
 def test_bad_parameters_are_refused():
     from parsph.scene import SceneError
 
@@ -148,8 +160,9 @@ def default_run():
 def test_whole_run_at_half_resolution_is_stable_and_comes_to_rest():
     """240 s (the basin back near rest): finite, positive depths, exact volumes, the
     energy never more than 1e-3 of the energy released above its running minimum
-    (measured 1.7e-4; kinetic energy at the end 0.72 % of its maximum; 3.6e-5 and
-    0.68 % before the submerged soil's pore water pressed with kappa)."""
+    (measured 2.5e-5; kinetic energy at the end 0.73 % of its maximum; 1.7e-4 and
+    0.72 % with the drag of 0.0016, 3.6e-5 and 0.68 % before the submerged soil's
+    pore water pressed with kappa)."""
     sim, m, _ = simulate("lituya", **HALF)
     for lay in sim.layers.values():
         assert np.isfinite(lay.x).all() and np.isfinite(lay.v).all()
@@ -170,9 +183,9 @@ def test_impact_velocity_within_15_percent_of_the_experiment(default_run):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 411.7 m (-21.4 %) against 524 m since the submerged soil's pore "
-    "water presses with kappa (Archimedes; 493 m, -5.9 %, before); see CHANGELOG "
-    "'Known gaps'",
+    reason="measured 423.9 m (-19.1 %) against 524 m with the front form drag of "
+    "0.00170 1/m (411.7 m with 0.0016; 493 m, -5.9 %, before the submerged soil's "
+    "pore water pressed with kappa); see CHANGELOG 'Known gaps'",
 )
 def test_runup_within_15_percent_of_the_experiment(default_run):
     """Before the buoyancy correction 493 m (-5.9 %) with the scene's
@@ -183,8 +196,9 @@ def test_runup_within_15_percent_of_the_experiment(default_run):
 
 @pytest.mark.slow
 def test_wave_height_at_885m_within_15_percent(default_run):
-    """Measured 172.4 m (+13.4 %) against 152 m (seed Table 2); 178.9 m (+17.7 %)
-    before the submerged soil's pore water pressed with kappa (CHANGELOG)."""
+    """Measured 169.3 m (+11.4 %) against 152 m (seed Table 2); 172.4 m with the drag
+    of 0.0016 and 178.9 m (+17.7 %) before the submerged soil's pore water pressed
+    with kappa (CHANGELOG)."""
     m = default_run
     assert abs(m["wave_height_885m_m"] - 152.0) <= 0.15 * 152.0
 
@@ -202,7 +216,8 @@ def test_energy_never_grows(default_run):
 def test_cases_a_and_b_gauges_agree_within_5_percent():
     """Seed Figs. 9 and 11: the absorbing end (A) against a 12 km flat floor (B), gauge at
     885 m, compared up to the end of the run, before any reflection from B's wall
-    (measured 3.48 % of the peak over the 60 s run, 2026-12-24; 4.15 % before absorbing
+    (measured 3.43 % of the peak over the 60 s run, 2026-12-25; 3.48 % with the drag of
+    0.0016 (until 2026-12-25), 4.15 % before absorbing
     lines let water in, 4.12 % before the foot fit's velocity was limited, 4.13 % before
     that relaxation
     acted in the lines' active zone too, 3.94 % before the bulk's depth

@@ -31,17 +31,17 @@ Geometry (Fritz 2001; Fritz, Hager & Minor 2001, Science of Tsunami Hazards
   914 m), which is why the experiment drove it.  "rest" releases the block from
   rest with its front at ``release_elevation`` (the prototype fall: the
   impact speed is then a prediction of the model, see the sensitivity table);
-* interfacial drag ``drag`` = m_f = 0.0016 1/m (Landslide-HySEA's form, README
+* interfacial drag ``drag`` = m_f = 0.00170 1/m (Landslide-HySEA's form, README
   "Soil layer"): the form drag of the slide's front face with C_D = 1 spread over
   its length, tau = (1/2) rho_w C_D |dv| dv s / L_s (s = 92 m, L_s = 404 m),
   written as S = m_f h_w h_s / (h_s + r h_w) |dv| dv = tau / rho_w with the
   inlet's depth h_w = 122 m and h_s = s: m_f = C_D s (h_s + r h_w) /
-  (2 L_s h_w h_s).  That evaluates to 0.00170 1/m (r = 1000/1610), not the
-  0.0016 the scene has used since it landed (an arithmetic slip, found on
-  2026-12-24); the 0.0016 is kept so that every Lituya number in the README and
-  CHANGELOG stays the scene's, and ``--set params.drag=0.001702`` gives 169.2 m
-  at 885 m and a run-up of 425 m (-18.9 %; README "Lituya Bay").  Not fitted to
-  the measured numbers (the sensitivity script shows what other values do);
+  (2 L_s h_w h_s), r = 1000/1610 (:func:`form_drag`, evaluated with the
+  experiment's numbers; ``params.thickness``, ``depth`` or ``density`` set
+  otherwise leave it as it is).  Until 2026-12-25 the scene used 0.0016, an
+  arithmetic slip in evaluating this formula (row ``drag0.0016`` of the
+  sensitivity table).  Not fitted to the measured numbers (the sensitivity
+  script shows what other values do);
 * numerics for a Froude-3 impact (README, "Numerical method"): Monaghan's
   quadratic viscosity beta = 2, and the soil and water depth safeguards
   ``soil_relax`` / ``water_relax`` = 1;
@@ -122,6 +122,27 @@ RUNUP_DEPTH = 1.0
 WET_DEPTH = 1.0
 RECEDE_S = 2.0
 SLIDE_AREA = 30.6e6 / 823.0  # m^2 per metre of width
+RHO_WATER = 1000.0  # kg/m^3, the scenes' water
+
+
+def form_drag(thickness: float, depth: float, density: float, c_d: float = 1.0) -> float:
+    """Interfacial drag coefficient m_f (1/m) of the slide's front-face form drag.
+
+    The front face, ``thickness`` s high, pushes the water with the stress
+    tau = (1/2) rho_w C_D |dv| dv s / L_s spread over the slide's length
+    L_s = ``SLIDE_AREA`` / s.  Written in Landslide-HySEA's form
+    S = m_f h_w h_s / (h_s + r h_w) |dv| dv = tau / rho_w (README "Soil layer")
+    with h_s = s, h_w = ``depth`` and r = rho_w / ``density``:
+
+        m_f = C_D s (h_s + r h_w) / (2 L_s h_w h_s).
+
+    The experiment's numbers (s = 92 m, h_w = 122 m, 1610 kg/m^3) give 0.00170 1/m.
+    """
+    length = SLIDE_AREA / thickness
+    r = RHO_WATER / density
+    return c_d * thickness * (thickness + r * depth) / (2.0 * length * depth * thickness)
+
+
 PROFILE_TIMES = (0.0, 5.0, 10.0, 20.0, 30.0, 40.0)  # after impact, Fig. 7
 
 
@@ -144,7 +165,7 @@ class Lituya(BuiltinScene):
         "thickness": 92.0,
         "density": 1610.0,
         "delta": 24.0,
-        "drag": 0.0016,
+        "drag": form_drag(92.0, 122.0, 1610.0),
         "release": "launch",
         "release_speed": 110.0,
         "release_elevation": 0.0,
