@@ -98,20 +98,68 @@ def crossing_depth(
     return -d_new
 
 
+MAX_BOUNCES = 64  # reflections of one move (a wedge of angle a takes up to 180 deg / a)
+
+
 @nb.njit(cache=True)
-def _reflect_kernel(x_old, x, v, p0, n, t, length):
-    """Specular reflection, in place, of the particles that crossed one segment."""
+def _reflect_kernel(x_old, x, v, p0s, ns, ts, lengths, tol):
+    """Specular reflection, in place, of the particles whose move ``x_old -> x`` left
+    the fluid through any of the segments (rows of ``p0s``, ``ns``, ``ts``,
+    ``lengths``).
+
+    A move is followed from its start: the first segment it crosses (the smallest
+    fraction of the move) reflects the rest of it, which then starts at the crossing
+    point and is tested against every other segment again, up to ``MAX_BOUNCES``
+    times.  So a move into a basin's corner is reflected by both of its walls, in
+    the order it meets them, and a move through a corner's vertex is caught: the
+    crossing may lie up to ``tol`` beyond a segment's ends, and the remaining move may
+    start up to ``tol`` on the dry side of a line it is leaving through (the
+    crossing point, rounded).  A move still leaving after ``MAX_BOUNCES`` reflections
+    (deep in a wedge sharper than 3 deg) ends at its last crossing point, on the
+    wall, with its velocity reflected."""
     dim = x.shape[1]
+    nseg = p0s.shape[0]
+    xo = np.empty(dim)
     for i in range(x.shape[0]):
-        depth = crossing_depth(x_old[i], x[i], p0, n, t, length)
-        if depth == 0.0:
-            continue
-        vn = 0.0
         for a in range(dim):
-            vn += v[i, a] * n[a]
-        for a in range(dim):
-            x[i, a] += 2.0 * depth * n[a]
-            v[i, a] -= 2.0 * vn * n[a]
+            xo[a] = x_old[i, a]
+        last = -1
+        for _ in range(MAX_BOUNCES):
+            best = -1
+            best_frac = np.inf
+            best_depth = 0.0
+            for k in range(nseg):
+                if k == last:
+                    continue
+                d_old = 0.0
+                d_new = 0.0
+                for a in range(dim):
+                    d_old += (xo[a] - p0s[k, a]) * ns[k, a]
+                    d_new += (x[i, a] - p0s[k, a]) * ns[k, a]
+                if not (d_old >= -tol and d_new < 0.0):
+                    continue
+                frac = max(d_old, 0.0) / (max(d_old, 0.0) - d_new)
+                if dim == 2:
+                    s = 0.0
+                    for a in range(dim):
+                        s += (xo[a] + frac * (x[i, a] - xo[a]) - p0s[k, a]) * ts[k, a]
+                    if s < -tol or s > lengths[k] + tol:
+                        continue
+                if frac < best_frac:
+                    best, best_frac, best_depth = k, frac, -d_new
+            if best < 0:
+                break
+            vn = 0.0
+            for a in range(dim):
+                xo[a] += best_frac * (x[i, a] - xo[a])
+                vn += v[i, a] * ns[best, a]
+            for a in range(dim):
+                x[i, a] += 2.0 * best_depth * ns[best, a]
+                v[i, a] -= 2.0 * vn * ns[best, a]
+            last = best
+        else:
+            for a in range(dim):
+                x[i, a] = xo[a]
 
 
 class Walls:
@@ -147,10 +195,17 @@ class Walls:
                     self.wall_of.append(k)
             if dim == 1:
                 self.wall_of.append(k)
+        size = max(hi - lo for lo, hi in extent)
         if dim == 2:
-            size = max(hi - lo for lo, hi in extent)
             others = Walls(lines, dim, extent).segments if lines else []
             self._mark_free_ends(1e-9 * size, others)
+        # the segments as arrays for the reflection kernel
+        segs = self.segments
+        self._p0s = np.array([g.p0 for g in segs], float).reshape(-1, dim)
+        self._ns = np.array([g.n for g in segs], float).reshape(-1, dim)
+        self._ts = np.array([g.t for g in segs], float).reshape(-1, dim)
+        self._lengths = np.array([g.length for g in segs], float)
+        self._tol = 1e-9 * size
 
     def _mark_free_ends(self, tol: float, lines: Sequence[Segment] = ()) -> None:
         """Mark which 2D segment ends reach on beyond the segment: those at a corner
@@ -295,6 +350,10 @@ class Walls:
         return {k: np.concatenate([p[k] for p in parts]) for k in fields}
 
     def reflect(self, x_old: np.ndarray, x: np.ndarray, v: np.ndarray) -> None:
-        """Reflect, in place, particles that crossed a wall between ``x_old`` and ``x``."""
-        for seg in self.segments:
-            _reflect_kernel(x_old, x, v, seg.p0, seg.n, seg.t, seg.length)
+        """Reflect, in place, particles that crossed a wall between ``x_old`` and ``x``:
+        each move against all segments together, in the order it meets them
+        (:func:`_reflect_kernel`), so that no reflection leaves a particle beyond a
+        segment already tested."""
+        if not self.segments:
+            return
+        _reflect_kernel(x_old, x, v, self._p0s, self._ns, self._ts, self._lengths, self._tol)

@@ -725,7 +725,7 @@ def run(
     wall = wall_before + time.perf_counter() - wall0
     # collective, on the run's own seam (the grids of every rank), before globalise
     max_grids = maxima.combined(seam) if maxima is not None else None
-    piled = sim.soil_piled()  # collective, on the run's own seam too
+    warnings = [w for w in (sim.soil_piled(), sim.energy_rose()) if w is not None]
     sim.globalise()  # all particles on every rank: metrics and plots as in a serial run
     seam = sim.seam
     if status == "completed":
@@ -747,10 +747,11 @@ def run(
         references=refs,
         message=message,
     )
-    if piled is not None:
-        summary["warnings"] = [piled]
+    if warnings:
+        summary["warnings"] = warnings
         if root:
-            print(f"parsph: warning: {piled}", file=sys.stderr)
+            for w in warnings:
+                print(f"parsph: warning: {w}", file=sys.stderr)
     summary["dt_min"] = sim.dt_min if np.isfinite(sim.dt_min) else sim.dt
     summary["operators"] = list(sim.operators)
     summary["segments"] = segments

@@ -92,6 +92,10 @@ def _cos2_gradient(gz: np.ndarray, hess: np.ndarray) -> np.ndarray:
     return -2.0 * (k**2)[:, None] * np.einsum("nab,nb->na", hess, gz)
 
 
+ENERGY_EVERY = 10  # steps between two looks at a closed scene's energy (energy_rose)
+ENERGY_RISE = 0.05  # a rise above this share of the energy in play is warned of
+
+
 class SimulationError(RuntimeError):
     """A run became invalid (NaN, negative depth, step collapse)."""
 
@@ -277,6 +281,8 @@ class Simulation:
             self._check_wall_sides()
         seeds = self.layers.get("soil")
         self.soil_seed_depth = float(seeds.h.max()) if seeds is not None and seeds.n else 0.0
+        seeds = self.layers.get("water")
+        self.water_seed_depth = float(seeds.h.max()) if seeds is not None and seeds.n else 0.0
         #: the deepest soil particle so far on this rank (:meth:`soil_piled`)
         self.soil_h_max = self.soil_seed_depth
         self._speed = self._speed_scales()  # from every seeded particle, on every rank
@@ -312,6 +318,12 @@ class Simulation:
         self._derived = {}  # values of the current state, see _reuse
         self._bed_memo: list[tuple[tuple, np.ndarray]] = []  # see bed_gradient
         self.operators = self._assemble()
+        #: a closed scene's energy (J, above the lowest ground; :meth:`energy_rose`):
+        #: at the start, its lowest and largest kinetic so far, the largest rise above
+        #: the running lowest; None with open or inflow lines (energy crosses them)
+        self.energy_watch = None
+        if not scene.open and not scene.inflow and self.particle_count():
+            self.energy_watch = self._energy_now()
         under = self._soil_at_inflow()
         if under is not None:
             k, msg = under
@@ -485,6 +497,78 @@ class Simulation:
             "(README, 'Stiff-impact safeguards')"
         )
 
+    def particle_energies(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(total, kinetic) energy of each particle of layer ``name``, J (per metre of
+        width in 1D).
+
+        Total :math:`\\rho V (|w|^2/2 + g z_c)`, with w the along-bed speed (the soil's
+        |v| / cos(theta)) and z_c the particle's column centre (its surface minus h/2).
+        Collective (the water's surface sums the soil under it).
+        """
+        lay = self.layers[name]
+        w2 = np.sum(lay.v**2, axis=1)
+        if name == "soil":
+            w2 = w2 / self.cos2(lay.x)
+        zc = self.surface(name) - 0.5 * lay.h
+        rho = getattr(self.scene, name).density
+        return rho * lay.V * (0.5 * w2 + self.g * zc), 0.5 * rho * lay.V * w2
+
+    def energy(self) -> tuple[float, float]:
+        """(total, kinetic) energy of all layers, J (:meth:`particle_energies`), the
+        potential energy above the extent's lowest ground, summed in global-id order:
+        the same on any rank count.  Collective."""
+        total = kinetic = 0.0
+        for name, lay in self.layers.items():
+            with np.errstate(over="ignore", invalid="ignore"):  # a runaway speed: inf
+                e, k = self.particle_energies(name)
+                rho = getattr(self.scene, name).density
+                e = e - rho * lay.V * self.g * self._speed[1]
+            total += self.seam.ordered_total(lay.gid, e)
+            kinetic += self.seam.ordered_total(lay.gid, k)
+        return total, kinetic
+
+    def _energy_now(self) -> dict[str, float]:
+        """A new :attr:`energy_watch` that starts from the state now (collective)."""
+        total, kinetic = self.energy()
+        return {"start": total, "low": total, "kinetic_max": kinetic, "rise": 0.0}
+
+    def _watch_energy(self) -> None:
+        """Update :attr:`energy_watch` from the state now (every ``ENERGY_EVERY`` steps)."""
+        w = self.energy_watch
+        total, kinetic = self.energy()
+        w["low"] = min(w["low"], total)
+        w["kinetic_max"] = max(w["kinetic_max"], kinetic)
+        w["rise"] = max(w["rise"], total - w["low"])
+
+    def energy_rose(self) -> str | None:
+        """A warning when a closed scene's energy rose above its running lowest by
+        more than ``ENERGY_RISE`` (5 %) of the energy in play (the larger of the
+        energy released so far and the largest kinetic energy), and by more than 1e-6
+        of its energy above the lowest ground, at a look every ``ENERGY_EVERY`` steps;
+        else None.  Nothing but gravity drives a closed scene, and friction, drag and
+        the viscosity only take energy away, so such a rise is the scheme's.
+
+        A 2D hunt (2026-12-25) found runs that completed with no check failing while
+        their energy grew: water running into a basin's corner with
+        ``numerics.water_relax`` alone gained twice the energy it released."""
+        w = self.energy_watch
+        if w is None:
+            return None
+        in_play = max(w["start"] - w["low"], w["kinetic_max"])
+        if not (w["rise"] > ENERGY_RISE * in_play and w["rise"] > 1e-6 * abs(w["start"])):
+            return None
+        return (
+            f"the energy rose by {w['rise']:.3g} J above its lowest, "
+            f"{w['rise'] / in_play:.3g} times the energy in play ({in_play:.3g} J: released "
+            "or kinetic), though nothing drives this closed scene: the run may be "
+            "unsound (squeezed depths: README, 'Stiff-impact safeguards')"
+        )
+
+    def _squeezed_hints(self) -> str:
+        """The soil's and the water's hints, in that order (collective)."""
+        soil = self._squeezed_soil_hint()
+        return soil + self._squeezed_water_hint()
+
     def _squeezed_soil_hint(self) -> str:
         """What to try when the step collapses with the soil piled up and its depth
         safeguard off (collective): a dry slide coming to rest on a flat floor, or two
@@ -501,6 +585,42 @@ class Simulation:
             f"; the soil is piled {deepest:.3g} m deep (seeded at most "
             f"{self.soil_seed_depth:.3g} m): numerics.soil_relax = 1 relaxes a squeezed "
             "soil depth to its summation depth (README, 'Stiff-impact safeguards')"
+        )
+
+    def _squeezed_water_hint(self) -> str:
+        """What to try when the run fails with the water squeezed to more than 10 times
+        its deepest seeded depth (collective): in 2D, water running into a basin's
+        corner (12.8 m of a 0.1 m layer) or a thin backwash plunging into a pool
+        compresses its continuity depths.  Names those of the water's depth safeguards
+        that are not set as the reservoir example sets them, which keep every depth to
+        its summation depth: in that corner (tests/test_failures.py) the energy then
+        rises by 0.6 % of the energy released, against 35-200 % with ``water_relax``
+        alone, with ``water_relax_inside`` or with the width alone."""
+        lay = self.layers.get("water")
+        if lay is None:
+            return ""
+        deepest = self.seam.max(float(lay.h.max()) if lay.n else 0.0)
+        if not self.water_seed_depth > 0.0 or not deepest > 10.0 * self.water_seed_depth:
+            return ""
+        num = self.num
+        off = [
+            setting
+            for setting, is_off in (
+                ("numerics.water_relax = 1", num.water_relax <= 0.0),
+                ("numerics.water_relax_width = 1e9", num.water_relax_width < 1e9),
+                ("numerics.water_fill_holes = true", not num.water_fill_holes),
+            )
+            if is_off
+        ]
+        advice = (
+            f"set {', '.join(off)}, as the reservoir example does, to keep every water "
+            "depth to its summation depth"
+            if off
+            else "the water's depth safeguards are all on; a smaller numerics.cfl may help"
+        )
+        return (
+            f"; the water is squeezed {deepest:.3g} m deep (seeded at most "
+            f"{self.water_seed_depth:.3g} m): {advice} (README, 'Stiff-impact safeguards')"
         )
 
     def _distribute(self) -> None:
@@ -1247,7 +1367,7 @@ class Simulation:
         if self.dt_cfl_first and dt_cfl < 1e-6 * self.dt_cfl_first:  # dt is global
             raise SimulationError(
                 f"time step collapsed to {dt_cfl:.3g} s (started at {self.dt_cfl_first:.3g} s)"
-                f" at t={self.t:.6g} s{self._squeezed_soil_hint()}",
+                f" at t={self.t:.6g} s{self._squeezed_hints()}",
                 {"term": "dt"},
             )
         for name, (x1, v1, h1) in s1.items():
@@ -1261,6 +1381,8 @@ class Simulation:
         self.t += dt
         self.steps += 1
         self.dt = dt
+        if self.energy_watch is not None and self.steps % ENERGY_EVERY == 0:
+            self._watch_energy()
         if t_stop is None or self.t < t_stop:
             self.dt_min = min(self.dt_min, dt)
         under = self._soil_at_inflow()
@@ -1328,7 +1450,7 @@ class Simulation:
                 f"at {speed:.4g} m/s at t={t:.6g} s, {speed / bound:.3g} times what the "
                 f"scene's energy allows ({bound:.4g} m/s: twice the speed of a fall from "
                 "its highest surface to its lowest ground, plus its fastest start): the "
-                f"run has gone unstable{self._squeezed_soil_hint()}",
+                f"run has gone unstable{self._squeezed_hints()}",
                 {"term": "speed"},
             )
 
@@ -1588,6 +1710,8 @@ class Simulation:
         state = {k: getattr(self, k) for k in self.CHECKPOINT_ATTRS}
         state["volume0"] = dict(self.volume0)
         state["soil_h_max"] = self.seam.max(self.soil_h_max)  # collective, as the parts
+        if self.energy_watch is not None:
+            state["energy_watch"] = dict(self.energy_watch)
         for name, part in self.checkpoint_parts().items():
             state[name] = part.checkpoint_state(self.seam)
         return state
@@ -1618,5 +1742,10 @@ class Simulation:
         now = float(soil.h.max()) if soil is not None and soil.n else 0.0
         # a checkpoint written before it was kept: the deepest soil since the restart
         self.soil_h_max = max(float(state.get("soil_h_max", 0.0)), now, self.soil_seed_depth)
+        if self.energy_watch is not None:
+            if "energy_watch" in state:
+                self.energy_watch = {k: float(v) for k, v in state["energy_watch"].items()}
+            else:  # a checkpoint written before it was kept: watched from the restart on
+                self.energy_watch = self._energy_now()
         for name, part in self.checkpoint_parts().items():
             part.restore_state(state[name], self.seam)

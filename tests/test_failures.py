@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -134,3 +135,111 @@ def test_mpi_a_nan_on_one_rank_fails_every_rank_with_a_snapshot(tmp_path, monkey
     assert code == 1 and s["status"] == "failed" and s["ranks"] == comm.size
     assert "non-finite" in s["message"] and "water momentum" in s["message"]
     assert comm.bcast((out / "failure.h5").exists() if comm.rank == 0 else None)
+
+
+def _corner_basin(**numerics) -> dict:
+    """0.1 m of water on a 30 deg incline (down the diagonal) that runs into the right-
+    angled corner of a closed 2 m square basin (the 2D hunt of 2026-12-25)."""
+    box = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]]
+    return {
+        "scene": {"name": "corner-basin", "dim": 2, "t_end": 1.5},
+        "terrain": {"extent": [[0.0, 2.0], [0.0, 2.0]], "expr": "0.408*(x + y)"},
+        "water": {
+            "spacing": 0.04,
+            "regions": [{"kind": "box", "lo": [0.6, 0.6], "hi": [1.2, 1.4], "depth": 0.1}],
+        },
+        "walls": [{"points": box}],
+        "numerics": numerics,
+    }
+
+
+def test_water_squeezed_in_a_corner_fails_naming_its_safeguards_which_hold_it():
+    """At the defaults the water is squeezed 13 m deep in the corner and runs faster
+    than its energy allows (0.49 s): the failure names the water's depth safeguards.
+    With them (the reservoir example's settings) the run completes, the energy rising
+    by at most 1 % of the energy released (measured 0.6 %; with ``water_relax`` alone
+    it rose by twice the energy released, and the run completed).  There a particle
+    left the basin through its corner at 1.3 s and ran on beyond the extent, because
+    each wall segment reflected the original move (tests/test_physics_units.py); now
+    every particle stays inside."""
+    from parsph.scene_io import scene_from_dict
+    from parsph.scenes import particle_energies
+    from parsph.simulation import Simulation, SimulationError
+
+    sim = Simulation(scene_from_dict(_corner_basin()))
+    hint = (
+        r"water is squeezed 1\d(\.\d)? m deep .* set numerics.water_relax = 1, "
+        r"numerics.water_relax_width = 1e9, numerics.water_fill_holes = true"
+    )
+    with pytest.raises(SimulationError, match=hint):
+        while sim.t < 1.5:
+            sim.step(1.5)
+    num = {"water_relax": 1.0, "water_relax_width": 1e9, "water_fill_holes": True}
+    sim = Simulation(scene_from_dict(_corner_basin(**num)))
+    V = float(sim.water.V.sum())
+    e0 = e_min = float(particle_energies(sim, "water")[0].sum())
+    rise = 0.0
+    while sim.t < 1.5:
+        sim.step(1.5)
+        x = sim.water.x
+        assert ((x >= -1e-9) & (x <= 2.0 + 1e-9)).all(), sim.t
+        e = float(particle_energies(sim, "water")[0].sum())
+        e_min, rise = min(e_min, e), max(rise, e - e_min)
+    assert float(sim.water.V.sum()) == pytest.approx(V, rel=1e-12)
+    assert rise <= 0.01 * (e0 - e_min)
+
+
+def test_a_closed_scene_whose_energy_grows_is_warned_of(tmp_path):
+    """With ``numerics.water_relax`` alone the corner's squeezed water gains more energy
+    than it releases and the run completes, no check failing (the 2D hunt of
+    2026-12-25): the summary warns.  The safeguarded run (its energy rising by 0.6 %
+    of the energy released) does not, nor does an open scene, whose energy crosses
+    its lines."""
+    from parsph.run import Resolved, run
+    from parsph.scene_io import scene_from_dict
+    from parsph.scenes import BuiltinScene
+
+    scene = scene_from_dict(_corner_basin(water_relax=1.0))
+    s = run(Resolved(scene, BuiltinScene()), tmp_path / "relax", progress=False)
+    assert s["status"] == "completed"
+    (warning,) = s["warnings"]
+    assert re.search(r"energy rose by [\d.]+ J above its lowest, [\d.]+ times", warning)
+    assert float(re.search(r"([\d.]+) times", warning).group(1)) > 0.3
+    num = {"water_relax": 1.0, "water_relax_width": 1e9, "water_fill_holes": True}
+    scene = scene_from_dict(_corner_basin(**num))
+    s = run(Resolved(scene, BuiltinScene()), tmp_path / "safe", progress=False)
+    assert s["status"] == "completed" and "warnings" not in s
+    d = _corner_basin(water_relax=1.0)
+    d["walls"] = [{"points": [[2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]]}]
+    d["open"] = [{"points": [[0.0, 0.0], [2.0, 0.0]], "level": 0.0}]
+    from parsph.simulation import Simulation
+
+    assert Simulation(scene_from_dict(d)).energy_watch is None
+
+
+def test_the_energy_watch_continues_through_a_checkpoint():
+    """Restored from a checkpoint taken at 0.7 s (step 747), the corner run (``water_relax``
+    alone) ends with the same watch, bit for bit, and the same warning; from a
+    checkpoint written before the watch was kept it starts again at the restart."""
+    from parsph.scene_io import scene_from_dict
+    from parsph.simulation import Simulation
+
+    scene = scene_from_dict(_corner_basin(water_relax=1.0))
+    sim = Simulation(scene)
+    while sim.steps < 747:  # 0.7 s, steps not clipped: the path of the plain run
+        sim.step(1.5)
+    state = sim.checkpoint_state()
+    layers = {k: {a: v.copy() for a, v in lay.arrays().items()} for k, lay in sim.layers.items()}
+    while sim.t < 1.5:
+        sim.step(1.5)
+    again = Simulation(scene)
+    again.restore_state(state, layers)
+    while again.t < 1.5:
+        again.step(1.5)
+    assert again.energy_watch == sim.energy_watch and sim.energy_watch["rise"] > 0.0
+    assert again.energy_rose() == sim.energy_rose() is not None
+    old = Simulation(scene)
+    del state["energy_watch"]
+    old.restore_state(state, layers)
+    total, kinetic = old.energy()
+    assert old.energy_watch == {"start": total, "low": total, "kinetic_max": kinetic, "rise": 0.0}

@@ -130,6 +130,50 @@ def test_wall_reflects_crossing_particle_1d():
     assert x[0, 0] == pytest.approx(0.98) and v[0, 0] == -3.0
 
 
+def test_a_move_through_a_corners_vertex_is_reflected_by_both_walls():
+    """A 2D hunt (2026-12-25) found water and soil leaving closed basins at their
+    corners: the segments reflected one after the other, each testing the original
+    move, so a move along a box's diagonal through its corner was reflected by the
+    last wall into the dry side of the first, and stayed there."""
+    box = Wall(points=((0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (0.0, 0.0)))
+    walls = Walls([box], 2, ((0.0, 2.0), (0.0, 2.0)))
+    x = np.array([[-0.0022, -0.0022], [-0.01, -0.005]])
+    v = np.array([[-1.0, -1.0], [-2.0, -0.5]])
+    walls.reflect(np.array([[0.002756, 0.002756], [0.01, 0.02]]), x, v)
+    assert x == pytest.approx(np.array([[0.0022, 0.0022], [0.01, 0.005]]), abs=1e-15)
+    assert v == pytest.approx(np.array([[1.0, 1.0], [2.0, 0.5]]))
+
+
+@pytest.mark.parametrize(
+    "corners",
+    [
+        ((0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0)),  # right angles
+        ((0.0, 0.0), (2.0, 0.0), (0.0, 1.0)),  # 26.6 and 63.4 deg
+        ((0.0, 0.0), (3.0, 0.2), (0.4, 0.5)),  # a 10 deg sliver
+    ],
+)
+def test_no_move_leaves_a_closed_convex_basin(corners):
+    """Random moves of particles near each corner of a closed convex basin (counter-
+    clockwise), each shorter than the basin: after the reflection every particle is
+    inside (within 1e-9 of the basin's size), with its speed kept."""
+    pts = np.array([*corners, corners[0]])
+    walls = Walls([Wall(points=tuple(map(tuple, pts)))], 2, ((0.0, 3.0), (0.0, 2.0)))
+    rng = np.random.default_rng(5)
+    x_old, x = [], []
+    for c in pts[:-1]:
+        centre = pts[:-1].mean(axis=0)
+        start = c + rng.uniform(0.0, 0.2, (2000, 1)) * (centre - c)  # inside, near c
+        x_old.append(start)
+        x.append(start + rng.normal(0.0, 0.05, (2000, 2)))
+    x_old, x = np.concatenate(x_old), np.concatenate(x)
+    v = x - x_old
+    speed = np.hypot(*v.T)
+    walls.reflect(x_old, x, v)
+    for seg in walls.segments:
+        assert ((x - seg.p0) @ seg.n >= -3e-9).all()
+    assert np.hypot(*v.T) == pytest.approx(speed, rel=1e-12)
+
+
 def test_crossing_depth_counts_only_outward_moves_through_the_segment():
     """The walls' reflection and the open lines' removal share one test: how far a move
     ends beyond a segment it crossed outwards through a point on it, else 0."""

@@ -86,6 +86,7 @@ STATE_INFO: dict[str, tuple[str, str]] = {
     "dt_cfl_first": ("s", "CFL step of the first step (reference of the collapse check)"),
     "volume0": ("m^(dim+1)", "volume of each layer at t = 0"),
     "soil_h_max": ("m", "deepest soil particle so far (the squeezed-soil warning)"),
+    "energy_watch": ("J", "a closed scene's energy: start, lowest, largest kinetic, largest rise"),
     "next_out": ("s", "next snapshot time (steps are clipped to it)"),
     "snap_index": ("1", "index of the next snapshot file"),
     "wall_s": ("s", "wall time of all run segments before this checkpoint"),

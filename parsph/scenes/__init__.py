@@ -221,15 +221,10 @@ def particle_energies(sim: Simulation, name: str) -> tuple[np.ndarray, np.ndarra
     """(total, kinetic) energy of each particle of a layer, J (per metre of width in 1D).
 
     Total :math:`\\rho V (|w|^2/2 + g z_c)`, with w the along-bed speed (the soil's
-    |v| / cos(theta)) and z_c the particle's column centre (its surface minus h/2).
+    |v| / cos(theta)) and z_c the particle's column centre (its surface minus h/2)
+    (:meth:`Simulation.particle_energies`).
     """
-    lay = sim.layers[name]
-    w2 = np.sum(lay.v**2, axis=1)
-    if name == "soil":
-        w2 = w2 / sim.cos2(lay.x)
-    zc = sim.surface(name) - 0.5 * lay.h
-    rho = getattr(sim.scene, name).density
-    return rho * lay.V * (0.5 * w2 + sim.g * zc), 0.5 * rho * lay.V * w2
+    return sim.particle_energies(name)
 
 
 def l1_rel(area: np.ndarray, value: np.ndarray, exact: np.ndarray, norm: np.ndarray) -> float:
