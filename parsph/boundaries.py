@@ -102,7 +102,7 @@ MAX_BOUNCES = 64  # reflections of one move (a wedge of angle a takes up to 180 
 
 
 @nb.njit(cache=True)
-def _reflect_kernel(x_old, x, v, p0s, ns, ts, lengths, tol):
+def _reflect_kernel(x_old, x, v, p0s, ns, ts, lengths, reach0, reach1, tol):
     """Specular reflection, in place, of the particles whose move ``x_old -> x`` left
     the fluid through any of the segments (rows of ``p0s``, ``ns``, ``ts``,
     ``lengths``).
@@ -111,12 +111,16 @@ def _reflect_kernel(x_old, x, v, p0s, ns, ts, lengths, tol):
     fraction of the move) reflects the rest of it, which then starts at the crossing
     point and is tested against every other segment again, up to ``MAX_BOUNCES``
     times.  So a move into a basin's corner is reflected by both of its walls, in
-    the order it meets them, and a move through a corner's vertex is caught: the
-    crossing may lie up to ``tol`` beyond a segment's ends, and the remaining move may
-    start up to ``tol`` on the dry side of a line it is leaving through (the
-    crossing point, rounded).  A move still leaving after ``MAX_BOUNCES`` reflections
-    (deep in a wedge sharper than 3 deg) ends at its last crossing point, on the
-    wall, with its velocity reflected."""
+    the order it meets them, and a move through a corner's vertex is caught: there
+    a crossing may lie up to ``reach0`` / ``reach1`` (``tol`` where the segment's start
+    / end touches another wall that does not turn away from the fluid, 0 at a free
+    end and an obstacle's corner) beyond a segment's ends, and the rest of a move
+    may start up to ``tol`` on the dry side of a line it then leaves through (the
+    crossing point, rounded).  The rest of a move is not tested against a segment
+    lying on the one it was just reflected by, facing the other way (a thin wall
+    drawn both ways, fluid on both sides), which it came from behind.  A move still
+    leaving after ``MAX_BOUNCES`` reflections (deep in a wedge sharper than 3 deg)
+    ends at its last crossing point, on the wall."""
     dim = x.shape[1]
     nseg = p0s.shape[0]
     xo = np.empty(dim)
@@ -124,7 +128,8 @@ def _reflect_kernel(x_old, x, v, p0s, ns, ts, lengths, tol):
         for a in range(dim):
             xo[a] = x_old[i, a]
         last = -1
-        for _ in range(MAX_BOUNCES):
+        bounces = 0
+        while True:
             best = -1
             best_frac = np.inf
             best_depth = 0.0
@@ -138,28 +143,37 @@ def _reflect_kernel(x_old, x, v, p0s, ns, ts, lengths, tol):
                     d_new += (x[i, a] - p0s[k, a]) * ns[k, a]
                 if not (d_old >= -tol and d_new < 0.0):
                     continue
+                if last >= 0 and abs(d_old) <= tol:
+                    facing = 0.0
+                    for a in range(dim):
+                        facing += ns[k, a] * ns[last, a]
+                    if facing < -1.0 + 1e-9:  # the other face of the wall just met
+                        continue
                 frac = max(d_old, 0.0) / (max(d_old, 0.0) - d_new)
                 if dim == 2:
                     s = 0.0
                     for a in range(dim):
                         s += (xo[a] + frac * (x[i, a] - xo[a]) - p0s[k, a]) * ts[k, a]
-                    if s < -tol or s > lengths[k] + tol:
+                    if s < -reach0[k] or s > lengths[k] + reach1[k]:
                         continue
                 if frac < best_frac:
                     best, best_frac, best_depth = k, frac, -d_new
             if best < 0:
                 break
-            vn = 0.0
             for a in range(dim):
                 xo[a] += best_frac * (x[i, a] - xo[a])
+            if bounces == MAX_BOUNCES:
+                for a in range(dim):
+                    x[i, a] = xo[a]
+                break
+            vn = 0.0
+            for a in range(dim):
                 vn += v[i, a] * ns[best, a]
             for a in range(dim):
                 x[i, a] += 2.0 * best_depth * ns[best, a]
                 v[i, a] -= 2.0 * vn * ns[best, a]
             last = best
-        else:
-            for a in range(dim):
-                x[i, a] = xo[a]
+            bounces += 1
 
 
 class Walls:
@@ -206,6 +220,7 @@ class Walls:
         self._ts = np.array([g.t for g in segs], float).reshape(-1, dim)
         self._lengths = np.array([g.length for g in segs], float)
         self._tol = 1e-9 * size
+        self._reach0, self._reach1 = self._end_reaches(self._tol)
 
     def _mark_free_ends(self, tol: float, lines: Sequence[Segment] = ()) -> None:
         """Mark which 2D segment ends reach on beyond the segment: those at a corner
@@ -235,6 +250,28 @@ class Walls:
                 touches[i] = False  # not itself
                 joint.append(bool(np.any(touches & (n @ out < -1e-9))))
             seg.joint0, seg.joint1 = joint
+
+    def _end_reaches(self, tol: float) -> tuple[np.ndarray, np.ndarray]:
+        """How far beyond its start and its end a crossing still counts for each
+        segment (:func:`_reflect_kernel`): ``tol`` where the end touches another wall
+        segment (within ``tol``) that does not turn away from the fluid (a basin's
+        corner, a straight joint), so that a move through the vertex, rounded, is not
+        lost between the two; 0 at a free end and at an obstacle's corner, where a move
+        passing just beyond the end never touched the wall."""
+        n = len(self.segments)
+        reach = np.zeros((2, n))
+        if self.dim != 2 or n == 0:
+            return reach[0], reach[1]
+        p0, t, nn, length = self._p0s, self._ts, self._ns, self._lengths
+        for i, seg in enumerate(self.segments):
+            for e, (p, out) in enumerate(((seg.p0, -seg.t), (seg.p0 + seg.length * seg.t, seg.t))):
+                r = p - p0
+                s_ = np.clip(np.einsum("ij,ij->i", r, t), 0.0, length)
+                touches = np.hypot(*(r - s_[:, None] * t).T) <= tol
+                touches[i] = False  # not itself
+                if np.any(touches & (nn @ out < 1e-9)):
+                    reach[e, i] = tol
+        return reach[0], reach[1]
 
     def facing_away(
         self, x: np.ndarray, reach: float, sides: tuple[np.ndarray, np.ndarray] | None = None
@@ -356,4 +393,7 @@ class Walls:
         segment already tested."""
         if not self.segments:
             return
-        _reflect_kernel(x_old, x, v, self._p0s, self._ns, self._ts, self._lengths, self._tol)
+        _reflect_kernel(
+            x_old, x, v, self._p0s, self._ns, self._ts, self._lengths,
+            self._reach0, self._reach1, self._tol,
+        )  # fmt: skip

@@ -93,7 +93,7 @@ def _cos2_gradient(gz: np.ndarray, hess: np.ndarray) -> np.ndarray:
 
 
 ENERGY_EVERY = 10  # steps between two looks at a closed scene's energy (energy_rose)
-ENERGY_RISE = 0.05  # a rise above this share of the energy in play is warned of
+ENERGY_RISE = 0.1  # a rise above this share of the energy in play is warned of
 
 
 class SimulationError(RuntimeError):
@@ -542,7 +542,7 @@ class Simulation:
 
     def energy_rose(self) -> str | None:
         """A warning when a closed scene's energy rose above its running lowest by
-        more than ``ENERGY_RISE`` (5 %) of the energy in play (the larger of the
+        more than ``ENERGY_RISE`` (10 %) of the energy in play (the larger of the
         energy released so far and the largest kinetic energy), and by more than 1e-6
         of its energy above the lowest ground, at a look every ``ENERGY_EVERY`` steps;
         else None.  Nothing but gravity drives a closed scene, and friction, drag and
@@ -550,18 +550,26 @@ class Simulation:
 
         A 2D hunt (2026-12-25) found runs that completed with no check failing while
         their energy grew: water running into a basin's corner with
-        ``numerics.water_relax`` alone gained twice the energy it released."""
+        ``numerics.water_relax`` alone gained twice the energy it released, a thin
+        backwash plunging into a pool 1.3 times.  Plain 2D dam breaks in a box rise
+        by 3-4.7 % of the energy in play (measured), below the 10 %."""
         w = self.energy_watch
         if w is None:
             return None
-        in_play = max(w["start"] - w["low"], w["kinetic_max"])
+        released, in_play = w["start"] - w["low"], max(w["start"] - w["low"], w["kinetic_max"])
         if not (w["rise"] > ENERGY_RISE * in_play and w["rise"] > 1e-6 * abs(w["start"])):
-            return None
+            return None  # and a NaN energy (a particle over missing ground) says nothing
+        causes = "squeezed depths (README, 'Stiff-impact safeguards')"
+        if self.soil is not None and not (self.curvature or self.follow_bed):
+            if not self._bed_is_planar(self.scene.soil.spacing):
+                causes = (
+                    "soil gaining energy where the bed's slope changes (soil.curvature or "
+                    "soil.follow_bed: README, 'Curved beds'), or " + causes
+                )
         return (
-            f"the energy rose by {w['rise']:.3g} J above its lowest, "
-            f"{w['rise'] / in_play:.3g} times the energy in play ({in_play:.3g} J: released "
-            "or kinetic), though nothing drives this closed scene: the run may be "
-            "unsound (squeezed depths: README, 'Stiff-impact safeguards')"
+            f"the energy rose by {w['rise']:.3g} J above its lowest, though nothing drives "
+            f"this closed scene (released so far {released:.3g} J, largest kinetic "
+            f"energy {w['kinetic_max']:.3g} J): the run may be unsound; look for {causes}"
         )
 
     def _squeezed_hints(self) -> str:
@@ -589,13 +597,14 @@ class Simulation:
 
     def _squeezed_water_hint(self) -> str:
         """What to try when the run fails with the water squeezed to more than 10 times
-        its deepest seeded depth (collective): in 2D, water running into a basin's
-        corner (12.8 m of a 0.1 m layer) or a thin backwash plunging into a pool
-        compresses its continuity depths.  Names those of the water's depth safeguards
-        that are not set as the reservoir example sets them, which keep every depth to
-        its summation depth: in that corner (tests/test_failures.py) the energy then
-        rises by 0.6 % of the energy released, against 35-200 % with ``water_relax``
-        alone, with ``water_relax_inside`` or with the width alone."""
+        its deepest seeded depth (collective): water running into a 2D basin's corner
+        (12.8 m of a 0.1 m layer) or a thin backwash plunging into a pool compresses
+        its continuity depths.  Names those of the water's depth safeguards that are
+        not set as the reservoir example sets them (a width of 1e3 seeding spacings or
+        more counts as everywhere), which keep every depth to its summation depth: in
+        that corner (tests/test_failures.py) the energy then rises by 0.6 % of the
+        energy released, against 35-200 % with ``water_relax`` alone, with
+        ``water_relax_inside`` or with the width alone."""
         lay = self.layers.get("water")
         if lay is None:
             return ""
@@ -607,7 +616,7 @@ class Simulation:
             setting
             for setting, is_off in (
                 ("numerics.water_relax = 1", num.water_relax <= 0.0),
-                ("numerics.water_relax_width = 1e9", num.water_relax_width < 1e9),
+                ("numerics.water_relax_width = 1e9", num.water_relax_width < 1e3),
                 ("numerics.water_fill_holes = true", not num.water_fill_holes),
             )
             if is_off

@@ -203,8 +203,9 @@ def test_a_closed_scene_whose_energy_grows_is_warned_of(tmp_path):
     s = run(Resolved(scene, BuiltinScene()), tmp_path / "relax", progress=False)
     assert s["status"] == "completed"
     (warning,) = s["warnings"]
-    assert re.search(r"energy rose by [\d.]+ J above its lowest, [\d.]+ times", warning)
-    assert float(re.search(r"([\d.]+) times", warning).group(1)) > 0.3
+    found = re.search(r"energy rose by ([\d.]+) J above .*released so far ([\d.]+) J", warning)
+    assert float(found.group(1)) > float(found.group(2))  # measured 229 J against 112 J
+    assert "squeezed depths" in warning
     num = {"water_relax": 1.0, "water_relax_width": 1e9, "water_fill_holes": True}
     scene = scene_from_dict(_corner_basin(**num))
     s = run(Resolved(scene, BuiltinScene()), tmp_path / "safe", progress=False)

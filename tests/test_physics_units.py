@@ -144,6 +144,31 @@ def test_a_move_through_a_corners_vertex_is_reflected_by_both_walls():
     assert v == pytest.approx(np.array([[1.0, 1.0], [2.0, 0.5]]))
 
 
+def test_reflection_across_a_thin_wall_drawn_both_ways_and_past_an_obstacles_corner():
+    """A review of the corner fix (2026-12-25): a baffle drawn both ways (water on both
+    sides) trapped a particle on it, reflected 64 times between its two faces; a move
+    passing 5e-10 m beyond an obstacle's corner was reflected by the tolerance meant
+    for a basin's corners; and a 64th reflection that brought a particle back inside
+    put it on the wall.  None of them does now."""
+    box = ((0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (0.0, 0.0))
+    ext = ((0.0, 2.0), (0.0, 2.0))
+    baffle = (Wall(points=((1.0, 0.5), (1.0, 1.5))), Wall(points=((1.0, 1.5), (1.0, 0.5))))
+    walls = Walls([Wall(points=box), *baffle], 2, ext)
+    x, v = np.array([[1.05, 1.0]]), np.array([[1.5, 0.0]])
+    walls.reflect(np.array([[0.9, 1.0]]), x, v)
+    assert x == pytest.approx(np.array([[0.95, 1.0]]), abs=1e-15) and v[0, 0] == -1.5
+    pier = ((0.8, 0.8), (0.8, 1.2), (1.2, 1.2), (1.2, 0.8), (0.8, 0.8))  # clockwise
+    walls = Walls([Wall(points=box), Wall(points=pier)], 2, ext)
+    p = np.array([1.2 + 5e-10, 1.2])
+    x, v = p + np.array([[0.05, -0.05]]), np.array([[0.5, -0.5]])
+    walls.reflect(p + np.array([[-0.05, 0.05]]), x, v)
+    assert x == pytest.approx(p + np.array([[0.05, -0.05]]), abs=1e-15) and v[0, 1] == -0.5
+    walls = Walls([Wall(points=((0.0,),)), Wall(points=((1.0,),))], 1, ((0.0, 1.0),))
+    x, v = np.array([[64.7]]), np.array([[1.0]])
+    walls.reflect(np.array([[0.5]]), x, v)  # 64 reflections
+    assert x[0, 0] == pytest.approx(0.7, abs=1e-9) and v[0, 0] == 1.0
+
+
 @pytest.mark.parametrize(
     "corners",
     [

@@ -940,3 +940,37 @@ def test_a_dry_slide_piling_up_on_a_flat_floor_needs_the_soil_safeguard():
             top = max(top, float(np.abs(sim.soil.v).max()))
     assert top == 0.0  # at rest from about 4 s (measured), exactly
     assert sim.soil.h.max() < 1.0 and sim.soil.x[:, 0].min() > x0
+
+
+def _bowl(**soil) -> dict:
+    """A 5 cm Coulomb layer (delta 2 deg) sliding to and fro in a parabolic bowl
+    between walls (a review of the energy watch, 2026-12-25)."""
+    return {
+        "scene": {"name": "bowl", "dim": 1, "t_end": 4.0},
+        "terrain": {"extent": [[-2.0, 2.0]], "expr": "0.3*x*x"},
+        "soil": {
+            "spacing": 0.01,
+            "rheology": {"law": "coulomb", "delta": 2.0},
+            "regions": [{"kind": "box", "lo": [-1.6], "hi": [-1.2], "depth": 0.05}],
+            **soil,
+        },
+        "walls": [{"points": [[-2.0]]}, {"points": [[2.0]]}],
+    }
+
+
+def test_soil_gaining_energy_on_a_curved_bed_is_warned_of_with_its_cure():
+    """Without ``soil.curvature`` (or ``follow_bed``) the soil gains along-bed kinetic
+    energy where the bed's slope changes ("Curved beds": 11 % at 5 cm): in the bowl
+    the energy rises by 13 % of the energy in play, nothing squeezed (at most 0.054 m
+    of 0.05 m), and the warning names the curvature; with it the energy never rises."""
+    from parsph.simulation import Simulation
+
+    sim = Simulation(scene_from_dict(_bowl()))
+    while sim.t < 4.0:
+        sim.step(4.0)
+    warning = sim.energy_rose()
+    assert warning is not None and "soil.curvature or soil.follow_bed" in warning
+    sim = Simulation(scene_from_dict(_bowl(curvature=True)))
+    while sim.t < 4.0:
+        sim.step(4.0)
+    assert sim.energy_rose() is None and sim.energy_watch["rise"] == 0.0
