@@ -221,6 +221,8 @@ class Walls:
         self._lengths = np.array([g.length for g in segs], float)
         self._tol = 1e-9 * size
         self._reach0, self._reach1 = self._end_reaches(self._tol)
+        ends = np.stack([self._p0s, self._p0s + self._lengths[:, None] * self._ts], axis=1)
+        self._box_lo, self._box_hi = ends.min(axis=1), ends.max(axis=1)  # (n, dim) each
 
     def _mark_free_ends(self, tol: float, lines: Sequence[Segment] = ()) -> None:
         """Mark which 2D segment ends reach on beyond the segment: those at a corner
@@ -364,6 +366,11 @@ class Walls:
         """
         nseg = len(self.segments)
         parts = []
+        # a point _near a segment lies within reach * (|t| + |n|) <= 1.5 reach of its
+        # bounding box: second images are looked for only across the segments whose box,
+        # so widened, meets the box of the first images (river-bend's 50 segments: 446
+        # searches per call, 2.6 of them finding anything)
+        box_lo, box_hi = self._box_lo - 1.5 * reach, self._box_hi + 1.5 * reach
         for a, seg in enumerate(self.segments):
             mask, dist = self._near(seg, fields["x"], reach)
             if not mask.any():
@@ -373,10 +380,11 @@ class Walls:
             parts.append(g)
             if self.dim == 1:
                 continue
-            for b, other in enumerate(self.segments):
-                if b <= a:  # each corner image once: across the lower-numbered wall first
-                    continue
-                m2, d2 = self._near(other, g["x"], reach)
+            g_lo, g_hi = g["x"].min(axis=0), g["x"].max(axis=0)
+            meets = ~(np.any(g_hi < box_lo, axis=1) | np.any(g_lo > box_hi, axis=1))
+            for b in (np.flatnonzero(meets[a + 1 :]) + a + 1).tolist():
+                # each corner image once: across the lower-numbered wall first
+                m2, d2 = self._near(self.segments[b], g["x"], reach)
                 if not m2.any():
                     continue
                 g2 = self._mirror(b, {k: v[m2].copy() for k, v in g.items()}, d2[m2])

@@ -544,6 +544,12 @@ def run(
     wall_last_ck = time.perf_counter()
     last_ck = None
 
+    # output times end steps only for a writer: with hdf5 and vtk off, output.every
+    # shortened steps (dam-break-dry at 0.01 s: 1001 steps, not 967) and gathered the
+    # layers for nothing
+    writes = out.hdf5 or out.vtk
+    every = out.every if writes else 0.0
+
     def write_output():
         nonlocal snap_index
         layers = _layers_out(sim)
@@ -613,6 +619,7 @@ def run(
         rr = restart.run
         state = b.restore_state(sim, rr["scene_state"])
         next_out, snap_index = rr["next_out"], rr["snap_index"]
+        next_out = next_out if writes else np.inf
         if policy.every_time > 0:
             stored = rr["next_checkpoint_time"]
             after = _next_multiple(sim.t, policy.every_time)
@@ -639,22 +646,23 @@ def run(
     bar = Progress(scene.t_end, enabled=progress and root)
     status, message = "completed", None
     if restart is None:
-        next_out = out.every if out.every > 0 else np.inf
-        write_output() if out.every > 0 else None
+        next_out = every if every > 0 else np.inf
+        write_output() if every > 0 else None
         sample()
     watch = stop is not None or (clock is not None and clock.limit_s is not None)
     try:
         while sim.t < scene.t_end:
             # an output time within rounding of the end is the end: no extra snapshot
             # and no step of 1e-16 s between the two
-            near_end = scene.t_end - next_out <= 1e-9 * out.every
+            near_end = scene.t_end - next_out <= 1e-9 * every
             sim.step(scene.t_end if near_end else min(next_out, scene.t_end))
             b.on_step(sim, state)
             sample()
             if sim.t >= next_out and sim.t < scene.t_end:
                 write_output()
-                next_out = snap_index * out.every  # k * every, not a sum of roundings
-            bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps)
+                next_out = snap_index * every  # k * every, not a sum of roundings
+            if progress:  # a collective count: only for a bar that shows it
+                bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps)
             if clock is not None:
                 clock.step_done()
             asked = stop is not None and stop.requested
@@ -683,8 +691,9 @@ def run(
                 why = signals[0] if signals else "wall time"  # halt: someone asked or is late
                 message = f"stopped by {why} at t={sim.t:.6g} s; resume from {last_ck.path}"
                 break
-        bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps, force=True)
-        if status == "completed":
+        if progress:
+            bar.update(sim.t, sim.dt, sim.particle_count(), sim.steps, force=True)
+        if status == "completed" and writes:
             write_output()
     except (SimulationError, TerrainError) as err:
         # A SimulationError is raised on every rank together (Simulation._raise_pending),
