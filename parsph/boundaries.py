@@ -238,20 +238,28 @@ class Walls:
         to a straight joint had two images.  The test: the direction ``o`` out of the
         end points behind a segment touching it, o . n < 0 (to 1e-9), a wall's or one
         of the open and inflow ``lines`` (a bank ending on a river's open end)."""
-        every = [*self.segments, *lines]
-        p0 = np.array([o.p0 for o in every]).reshape(-1, 2)
-        t = np.array([o.t for o in every]).reshape(-1, 2)
-        n = np.array([o.n for o in every]).reshape(-1, 2)
-        length = np.array([o.length for o in every])
+        joint = self._ends_touching([*self.segments, *lines], tol, -1e-9)
         for i, seg in enumerate(self.segments):
-            joint = []
-            for p, out in ((seg.p0, -seg.t), (seg.p0 + seg.length * seg.t, seg.t)):
+            seg.joint0, seg.joint1 = bool(joint[0, i]), bool(joint[1, i])
+
+    def _ends_touching(self, pieces: Sequence[Segment], tol: float, below: float) -> np.ndarray:
+        """(2, n) bools: whether the start (row 0) / end (row 1) of each 2D segment
+        touches, within ``tol``, one of ``pieces`` (the first n of which are the
+        segments themselves) other than itself with o . n < ``below``, ``o`` the
+        direction out of the end and ``n`` the piece's normal (behind it: below 0)."""
+        p0 = np.array([o.p0 for o in pieces]).reshape(-1, 2)
+        t = np.array([o.t for o in pieces]).reshape(-1, 2)
+        n = np.array([o.n for o in pieces]).reshape(-1, 2)
+        length = np.array([o.length for o in pieces])
+        found = np.zeros((2, len(self.segments)), bool)
+        for i, seg in enumerate(self.segments):
+            for e, (p, out) in enumerate(((seg.p0, -seg.t), (seg.p0 + seg.length * seg.t, seg.t))):
                 r = p - p0
                 s_ = np.clip(np.einsum("ij,ij->i", r, t), 0.0, length)
                 touches = np.hypot(*(r - s_[:, None] * t).T) <= tol
                 touches[i] = False  # not itself
-                joint.append(bool(np.any(touches & (n @ out < -1e-9))))
-            seg.joint0, seg.joint1 = joint
+                found[e, i] = bool(np.any(touches & (n @ out < below)))
+        return found
 
     def _end_reaches(self, tol: float) -> tuple[np.ndarray, np.ndarray]:
         """How far beyond its start and its end a crossing still counts for each
@@ -260,19 +268,9 @@ class Walls:
         corner, a straight joint), so that a move through the vertex, rounded, is not
         lost between the two; 0 at a free end and at an obstacle's corner, where a move
         passing just beyond the end never touched the wall."""
-        n = len(self.segments)
-        reach = np.zeros((2, n))
-        if self.dim != 2 or n == 0:
-            return reach[0], reach[1]
-        p0, t, nn, length = self._p0s, self._ts, self._ns, self._lengths
-        for i, seg in enumerate(self.segments):
-            for e, (p, out) in enumerate(((seg.p0, -seg.t), (seg.p0 + seg.length * seg.t, seg.t))):
-                r = p - p0
-                s_ = np.clip(np.einsum("ij,ij->i", r, t), 0.0, length)
-                touches = np.hypot(*(r - s_[:, None] * t).T) <= tol
-                touches[i] = False  # not itself
-                if np.any(touches & (nn @ out < 1e-9)):
-                    reach[e, i] = tol
+        if self.dim != 2 or not self.segments:
+            return np.zeros(len(self.segments)), np.zeros(len(self.segments))
+        reach = tol * self._ends_touching(self.segments, tol, 1e-9)
         return reach[0], reach[1]
 
     def facing_away(
