@@ -1633,17 +1633,21 @@ class Simulation:
             return np.zeros(0)
         s, w = self.soil, self.water
         h_w, u_w, den, _ = self._water_over_soil(np.ascontiguousarray(s.x), w.x, w.v, w.h)
-        du = u_w - s.v
+        growth = np.zeros(len(h_w))
+        wet = np.flatnonzero(den > 0.0)  # the speeds only where water reaches
+        h_w, u_w, h_s, u_s = h_w[wet], u_w[wet], s.h[wet], s.v[wet]
+        du = u_w - u_s
         norm = np.sqrt(np.sum(du**2, axis=1))
         n = du / np.where(norm > 0.0, norm, 1.0)[:, None]
         lam = coupling.two_layer_speeds(
-            h_w, np.sum(u_w * n, axis=1), s.h, np.sum(s.v * n, axis=1), self.r, self.g
+            h_w, np.sum(u_w * n, axis=1), h_s, np.sum(u_s * n, axis=1), self.r, self.g
         )
-        growth = np.max(np.abs(lam.imag), axis=1)
+        im = np.max(np.abs(lam.imag), axis=1)
         # LAPACK separates a real double root into a pair with imaginary parts of
         # round-off size: count only those above 1e-6 of the wave speed
-        scale = np.sqrt(self.g * (h_w + s.h)) + np.abs(u_w).max(axis=1) + np.abs(s.v).max(axis=1)
-        return np.where((den > 0.0) & (growth > 1e-6 * scale), growth, 0.0)
+        scale = np.sqrt(self.g * (h_w + h_s)) + np.abs(u_w).max(axis=1) + np.abs(u_s).max(axis=1)
+        growth[wet] = np.where(im > 1e-6 * scale, im, 0.0)
+        return growth
 
     def _default_layer(self) -> str:
         """The layer a call names by default: the water, or the soil of a dry landslide."""

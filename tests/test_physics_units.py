@@ -49,6 +49,31 @@ def test_edge_drop_dam_front_shoreline_and_tilted_surface():
     assert drop(1.0, 1.0, 0.0, lambda p: 0 * p[:, 0], d=np.zeros((1, 1))) == 0.0
 
 
+def test_edge_drop_reads_the_terrain_only_where_a_drop_can_count():
+    """The terrain beyond the edge is read at the particles with a deficit (above the
+    noise when there is one), and every other particle's drop is 0 as before."""
+    x = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    l = np.full(4, 0.1)
+    eta, h = np.ones(4), np.ones(4)
+    deficit = np.array([[0.0, 0.0], [-3.0, 0.0], [-0.005, 0.0], [0.0, 4.0]])
+    read = []
+
+    def bed(p):
+        read.append(len(p))
+        return 0.0 * p[:, 0]
+
+    drop = edge_drop(x, l, eta, h, deficit, np.zeros((4, 2)), bed, noise=0.001)
+    assert read == [2]  # the two edges: |D| l = 0.3 and 0.4; 0.0005 is below the noise
+    np.testing.assert_array_equal(drop, [0.0, 1.0, 0.0, 1.0])
+    read.clear()
+    drop = edge_drop(x, l, eta, h, deficit, np.zeros((4, 2)), bed)
+    assert read == [3]  # no noise: every deficit
+    np.testing.assert_array_equal(drop, [0.0, 1.0, 1.0, 1.0])
+    read.clear()
+    assert not edge_drop(x[:1], l[:1], eta[:1], h[:1], deficit[:1], np.zeros((1, 2)), bed).any()
+    assert read == []  # nothing at the edge: the terrain is not read
+
+
 def test_wall_images_box_corner_once():
     box = Wall(points=((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)))
     walls = Walls([box], 2, ((0.0, 1.0), (0.0, 1.0)))

@@ -322,6 +322,32 @@ def test_interface_growth_measures_the_local_two_layer_state():
     assert len(dry.interface_growth()) == 0
 
 
+def test_interface_growth_solves_for_the_speeds_only_where_water_reaches(monkeypatch):
+    """The diagnostic's eigenvalues (LAPACK, per particle) are taken at the soil that
+    water reaches, and nowhere else: a slide mostly above the shoreline solves for few."""
+    from parsph.physics import coupling
+    from parsph.simulation import Simulation
+
+    d = _two_layer_still(soil_v=1.0)
+    d["water"]["regions"] = [{"kind": "all", "level": 0.1}]  # over the soil below x = 0.5
+    sim = Simulation(scene_from_dict(d))
+    s = sim.soil
+    den = sim._water_over_soil(np.ascontiguousarray(s.x), sim.water.x, sim.water.v, sim.water.h)[2]
+    wet = den > 0.0
+    assert 0 < wet.sum() < 0.2 * s.n
+    rows = []
+    solve = coupling.two_layer_speeds
+
+    def counted(h_w, *args):
+        rows.append(len(h_w))
+        return solve(h_w, *args)
+
+    monkeypatch.setattr(coupling, "two_layer_speeds", counted)
+    growth = sim.interface_growth()
+    assert rows == [wet.sum()]
+    assert len(growth) == s.n and not growth[~wet].any()
+
+
 def test_summation_depth_integrates_to_the_volume():
     x = np.linspace(0, 1, 101)[:, None]
     V = np.full(101, 0.01 * 0.2)

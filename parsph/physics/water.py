@@ -399,15 +399,21 @@ def edge_drop(
     1D default is 0 (:class:`parsph.scene.Numerics`, CHANGELOG).
     """
     norm = np.sqrt(np.sum(deficit**2, axis=1))
-    safe = np.where(norm > 0.0, norm, 1.0)
-    step = -(reach * l / safe)[:, None] * deficit
-    z_out = elevation(x + step)
+    drop = np.zeros(len(norm))
+    # only where the drop can count: a deficit, above the noise with one (the terrain
+    # is read at these alone; each particle's value is what it is over all of them)
+    edge = np.flatnonzero((norm * l > noise) if noise > 0.0 else (norm > 0.0))
+    if len(edge) == 0:
+        return drop
+    norm, l, eta, h, deficit = norm[edge], l[edge], eta[edge], h[edge], deficit[edge]
+    step = -(reach * l / norm)[:, None] * deficit
+    z_out = elevation(x[edge] + step)
     bank = z_out > eta - h
-    eta_out = eta + np.where(bank, np.sum(grad_eta * step, axis=1), 0.0)
-    drop = np.where(norm > 0.0, np.maximum(eta_out - z_out, 0.0), 0.0)
-    drop = np.minimum(drop, h)
+    eta_out = eta + np.where(bank, np.sum(grad_eta[edge] * step, axis=1), 0.0)
+    d = np.minimum(np.maximum(eta_out - z_out, 0.0), h)
     if noise > 0.0:
-        drop *= np.clip((norm * l - noise) / noise, 0.0, 1.0)
+        d *= np.clip((norm * l - noise) / noise, 0.0, 1.0)
+    drop[edge] = d
     return drop
 
 
