@@ -762,7 +762,7 @@ def run(
             for w in warnings:
                 print(f"parsph: warning: {w}", file=sys.stderr)
     summary["dt_min"] = sim.dt_min if np.isfinite(sim.dt_min) else sim.dt
-    summary["operators"] = list(sim.operators)
+    summary["operators"] = list(sim.operators) + b.monitor_operators(state)
     summary["segments"] = segments
     if restart is not None:
         summary["restarted_from"] = str(restart.path)

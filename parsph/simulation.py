@@ -320,7 +320,6 @@ class Simulation:
         self._pending = None  # first error noted on this rank, raised collectively
         self._derived = {}  # values of the current state, see _reuse
         self._bed_memo: list[tuple[tuple, np.ndarray]] = []  # see bed_gradient
-        self.operators = self._assemble()
         #: a closed scene's energy (J, above the lowest ground; :meth:`energy_rose`):
         #: at the start, its lowest and largest kinetic so far, the largest rise above
         #: the running lowest; None with open or inflow lines (energy crosses them)
@@ -667,29 +666,58 @@ class Simulation:
             )  # fmt: skip
         return out
 
-    def _assemble(self) -> list[str]:
-        ops = []
+    @property
+    def operators(self) -> list[str]:
+        """What a step of this scene runs, in the order it runs it.
+
+        Each of the step's two stages (the midpoint and the full step) runs the part
+        up to ``coupling.drag``: the layers' sources (the soil's first, as part of the
+        water's bed), their neighbours, the water's rates, then the soil's; the rest
+        follows each stage (``soil.follow_bed`` the second only), and the removal and
+        inflow of open lines and the energy watch (every ``ENERGY_EVERY`` steps) end
+        the step.  Only what the scene configures and can act is listed: no soil
+        kernel without soil, no wall without walls, ``soil.bed_curvature`` and
+        ``soil.follow_bed`` not on a planar bed, the conservative bulk (``water.bulk``)
+        or its depth relaxation alone (``water.bulk_depth``), the depth safeguards
+        (``numerics.*_relax``, ``water_fill_holes``, ``water_relax_inside``,
+        ``stretch_cap``) when set.  Read from ``num`` at each call, as :attr:`bulk`.
+        """
         walls = len(self.walls) > 0
-        for name in self.layers:
+        num = self.num
+        ops = []
+        for name in [n for n in ("soil", "water") if n in self.layers]:  # sources
             ops += [f"{name}.open.ghosts"] if name in self.open else []
             ops += [f"{name}.walls.ghosts"] if walls else []
-            ops.append(f"{name}.neighbours")
-        if self.coupled:
-            ops += ["coupling.soil_depth_at_water", "coupling.water_surface_at_soil"]
-        for name in self.layers:
-            ops += [f"{name}.rates", f"{name}.edge_drop"]
+            if name == "soil" and self.coupled:
+                ops.append("coupling.soil_depth_at_water")
+        ops += [f"{name}.neighbours" for name in self.layers]
+        for name in [n for n in ("water", "soil") if n in self.layers]:  # rates
+            if name == "soil" and self.coupled:
+                ops.append("coupling.water_surface_at_soil")
+            ops.append(f"{name}.rates")
+            ops += [f"{name}.sparse_fill"] if num.sparse_fill else []
+            relax = num.soil_relax if name == "soil" else num.water_relax
+            if relax > 0.0:
+                ops.append(f"{name}.relax")
+                if name == "water":
+                    ops += ["water.fill_holes"] if num.water_fill_holes else []
+                    ops += ["water.relax_inside"] if num.water_relax_inside else []
+            ops.append(f"{name}.edge_drop")
+            if name == "soil":
+                ops += ["soil.bed_curvature"] if self.curvature else []
+            elif self.bulk:
+                ops.append("water.bulk")
+            elif self._flat_relax:
+                ops.append("water.bulk_depth")
+            ops += [f"{name}.stretch_cap"] if num.stretch_cap > 0.0 else []
         if self.coupled and self.drag > 0.0:
             ops.append("coupling.drag")
-        if self.curvature:
-            ops.append("soil.bed_curvature")
-        if self.soil is not None:
-            ops.append("soil.basal_friction")
-        if self.follow_bed:
-            ops.append("soil.follow_bed")
+        ops += ["soil.basal_friction"] if self.soil is not None else []
+        ops += ["soil.follow_bed"] if self.follow_bed else []
         ops += ["walls.reflect"] if walls else []
-        if self.manning > 0.0:
-            ops.append("water.manning")
+        ops += ["water.manning"] if self.manning > 0.0 else []
         ops += [f"{name}.open.remove_create" for name in self.open]
+        ops += ["energy.watch"] if self.energy_watch is not None else []
         return ops
 
     # ------------------------------------------------------------------ helpers
@@ -1353,7 +1381,7 @@ class Simulation:
             a, dlnh = r0[name]
             sh[name] = (x0 + 0.5 * dt * v0, v0 + 0.5 * dt * a, h0 * np.exp(0.5 * dt * dlnh))
         self._friction(sh, 0.5 * dt)
-        for name, (x0, _, _) in s0.items():
+        for name, (x0, _, _) in s0.items() if len(self.walls) else ():
             self.walls.reflect(x0, sh[name][0], sh[name][1])
 
         rh = self.rates(sh)
@@ -1365,7 +1393,7 @@ class Simulation:
         if self.follow_bed:
             x0, x1 = s0["soil"][0], s1["soil"][0]
             soil.follow_bed(s1["soil"][1], self.bed_gradient(x0), self.bed_gradient(x1))
-        for name, (x0, _, _) in s0.items():
+        for name, (x0, _, _) in s0.items() if len(self.walls) else ():
             self.walls.reflect(x0, s1[name][0], s1[name][1])
 
         if self.manning > 0.0:

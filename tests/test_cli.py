@@ -618,15 +618,33 @@ def test_a_step_runs_only_what_the_scene_needs(tmp_path):
             args += ["--set", s]
         assert main(args) == 0
         runs[name] = json.loads((out / "summary.json").read_text())["operators"]
-    assert runs["thacker"] == ["water.neighbours", "water.rates", "water.edge_drop"]
+    assert runs["thacker"] == [
+        "water.neighbours",
+        "water.rates",
+        "water.sparse_fill",
+        "water.edge_drop",
+        "water.bulk",
+        "energy.watch",
+    ]
     assert runs["dam-break-dry"] == [
         "water.walls.ghosts",
         "water.neighbours",
         "water.rates",
+        "water.sparse_fill",
         "water.edge_drop",
+        "water.bulk",
         "walls.reflect",
+        "energy.watch",
     ]
-    assert runs["manning"] == runs["dam-break-dry"] + ["water.manning"]
+    manning = runs["dam-break-dry"][:-1] + ["water.manning", "energy.watch"]
+    assert runs["manning"] == manning
+    # a comparison run stepped beside the run is named after the step's operators
+    for compare, last in (("true", "companion.step"), ("false", "water.open.remove_create")):
+        out = tmp_path / f"r1d-{compare}"
+        sets = ["scene.t_end=0.05", f"params.compare={compare}"]
+        assert main(["run", "reflection-1d", "--quiet", "--out", str(out), "--set", sets[0],
+                     "--set", sets[1]]) == 0  # fmt: skip
+        assert json.loads((out / "summary.json").read_text())["operators"][-1] == last
 
 
 TWO_LAYER_2D = """

@@ -397,6 +397,91 @@ def test_soil_scene_round_trips_and_validates():
         scene_from_dict(bad)
 
 
+def _traced_step(sim, monkeypatch) -> list[str]:
+    """The operators the second stage of one step runs (their kernels' calls, first
+    time each, in order), with the energy watch's step due."""
+    from parsph.boundaries import Walls
+    from parsph.open_boundaries import OpenBoundaries
+    from parsph.physics import water
+    from parsph.simulation import Simulation
+
+    seen, where, stage = [], {}, [0]
+
+    def note(label):
+        if stage[0] == 2 and label not in seen:
+            seen.append(label)
+
+    def tap(owner, attr, label, before=None):
+        f = getattr(owner, attr)
+
+        def g(*a, **k):
+            if before is not None:
+                before(*a, **k)
+            if label is not None:
+                note(label(*a, **k) if callable(label) else label)
+            return f(*a, **k)
+
+        monkeypatch.setattr(owner, attr, g)
+
+    def count(*a, **k):
+        stage[0] += 1
+
+    def layer_of(ob):
+        return next(n for n, o in sim.open.items() if o is ob)
+
+    tap(Simulation, "rates", None, before=count)
+    tap(Simulation, "sources", None, before=lambda self, name, *a, **k: where.update(src=name))
+    tap(Simulation, "_layer_rates", None, before=lambda self, name, *a, **k: where.update(lay=name))
+    tap(OpenBoundaries, "with_ghosts", lambda self, *a, **k: f"{layer_of(self)}.open.ghosts")
+    tap(Walls, "ghosts", lambda *a, **k: f"{where['src']}.walls.ghosts")
+    tap(Simulation, "soil_depth_at", "coupling.soil_depth_at_water")
+    tap(Simulation, "_neighbours", lambda self, name, *a: f"{name}.neighbours")
+    tap(water, "water_rates", lambda *a: f"{where['lay']}.rates")
+    tap(water, "edge_drop", lambda *a, **k: f"{where['lay']}.edge_drop")
+    tap(water, "bulk_rates", "water.bulk")
+    tap(Simulation, "_relax_flat", "water.bulk_depth")
+    tap(Simulation, "water_surface_at", "coupling.water_surface_at_soil")
+    tap(Simulation, "_add_drag", "coupling.drag")
+    tap(soil, "apply_rheology", "soil.basal_friction")
+    tap(soil, "follow_bed", "soil.follow_bed")
+    tap(Walls, "reflect", "walls.reflect")
+    tap(water, "manning_implicit", "water.manning")
+    tap(OpenBoundaries, "after_step", lambda self, *a, **k: f"{layer_of(self)}.open.remove_create")
+    tap(Simulation, "_watch_energy", "energy.watch")
+    sim.steps = 9  # the watch runs after the 10th
+    sim.step()
+    return seen
+
+
+TRACED = ("ghosts", "neighbours", "coupling.", ".rates", "edge_drop", "bulk", "basal_friction",
+          "follow_bed", "reflect", "manning", "remove_create", "energy.watch")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "ref, sets",
+    [
+        ("dam-break-dry", {}),
+        ("dam-break-dry", {"water.manning": "0.03", "numerics.bulk": "false"}),
+        ("sliding-layer", {}),
+        ("bouchut-lake", {"params.drag": "0.1"}),
+        ("lituya", {}),
+        ("reflection-2d", {}),
+        ("river-bend", {}),
+    ],
+)
+def test_operators_list_what_a_step_runs_in_its_order(ref, sets, monkeypatch):
+    """summary.json's ``operators`` are what the step calls, in the order it calls them
+    (the second stage of a step, traced); before, the bulk, its depth relaxation, the
+    energy watch and the soil's sources ahead of the water's were missing or out of order."""
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    res = resolve(ref, sets)
+    sim = Simulation(res.scene, base_dir=res.base_dir)
+    listed = [op for op in sim.operators if any(t in op for t in TRACED)]
+    assert _traced_step(sim, monkeypatch) == listed
+
+
 def test_each_scene_runs_only_its_operators(tmp_path):
     """Water-only: no soil arrays, no coupling; a dry landslide: no water kernel."""
     from parsph.run import resolve
@@ -410,22 +495,28 @@ def test_each_scene_runs_only_its_operators(tmp_path):
     assert dry.operators == [
         "soil.neighbours",
         "soil.rates",
+        "soil.sparse_fill",
         "soil.edge_drop",
         "soil.basal_friction",
+        "energy.watch",
     ]
     both = Simulation(resolve("bouchut-lake").scene)
     assert both.operators == [
+        "soil.open.ghosts",
+        "soil.walls.ghosts",
+        "coupling.soil_depth_at_water",
         "water.open.ghosts",
         "water.walls.ghosts",
         "water.neighbours",
-        "soil.open.ghosts",
-        "soil.walls.ghosts",
         "soil.neighbours",
-        "coupling.soil_depth_at_water",
-        "coupling.water_surface_at_soil",
         "water.rates",
+        "water.sparse_fill",
+        "water.relax",
         "water.edge_drop",
+        "water.bulk_depth",
+        "coupling.water_surface_at_soil",
         "soil.rates",
+        "soil.sparse_fill",
         "soil.edge_drop",
         "soil.basal_friction",
         "walls.reflect",

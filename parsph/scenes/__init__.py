@@ -55,6 +55,11 @@ class BuiltinScene:
     def on_step(self, sim: Simulation, state: dict[str, Any]) -> None:
         """Called after every step."""
 
+    def monitor_operators(self, state: dict[str, Any]) -> list[str]:
+        """What :meth:`on_step` runs besides measuring the run (summary.json's
+        ``operators`` follow the step's with it); default: nothing."""
+        return []
+
     def checkpoint_state(self, state: dict[str, Any]) -> dict[str, Any]:
         """The monitoring state as a checkpoint stores it (a tree of dicts, lists,
         arrays and scalars, :mod:`parsph.io.checkpoint`); default: ``state`` itself."""

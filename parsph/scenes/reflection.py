@@ -201,6 +201,14 @@ class _OpenScene(BuiltinScene):
         self.on_step(sim, state)
         return state
 
+    def monitor_operators(self, state: dict[str, Any]) -> list[str]:
+        """Each companion run's steps, to the main run's times (its own operators)."""
+        return [
+            f"{label}.step"
+            for key, label in (("comp", "companion"), ("comp2", "companion2"))
+            if state.get(key) is not None and state["gauges"]
+        ]
+
     def checkpoint_state(self, state: dict[str, Any]) -> dict[str, Any]:
         """The state with each companion simulation as its particles and integrator
         state (:meth:`Companion.checkpoint_state`)."""
