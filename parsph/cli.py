@@ -356,9 +356,14 @@ def _run(args) -> int:
     finally:
         stop.uninstall()
     if seam.is_root:
+        where = (
+            f"summary in {out / 'summary.json'}"
+            if "summary_lost" not in summary
+            else f"summary.json not written: {summary['summary_lost']}"
+        )
         lines = [
             f"parsph: {summary['status']}: {resolved.scene.name}, {summary['steps']} steps, "
-            f"{summary['wall_s']:.1f} s wall; summary in {out / 'summary.json'}",
+            f"{summary['wall_s']:.1f} s wall; {where}",
             *(f"  {k} = {v}" for k, v in summary["metrics"].items()),
         ]
         if summary.get("message"):

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from parsph import __version__
+from parsph.io.summary import _atomic_write_text
 from parsph.parallel import Seam, SerialSeam
 from parsph.progress import Progress
 from parsph.scene import Scene, SceneError
@@ -441,17 +442,24 @@ def _copy_snapshots(source: Path, out_dir: Path, count: int) -> None:
 
     if source.resolve() == out_dir.resolve():
         return
+    from parsph.io.summary import atomic_path
+
     missing = []
     for i in range(count):
         name = f"snapshots/snap_{i:05d}.h5"
         if not (out_dir / name).exists() and (source / name).exists():
-            shutil.copy2(source / name, out_dir / name)
+            try:  # a full disk: counted below, and no snapshot cut off under its name
+                with atomic_path(out_dir / name) as tmp:
+                    shutil.copy2(source / name, tmp)
+            except OSError:
+                pass
         if not (out_dir / name).exists():
             missing.append(name)
     if missing:
         print(
             f"parsph: warning: {len(missing)} snapshot(s) of the run before the restart "
-            f"are in neither {source} nor {out_dir} (first: {missing[0]})",
+            f"are not in {out_dir} (not in {source}, or no room to copy them; first: "
+            f"{missing[0]})",
             file=sys.stderr,
         )
 
@@ -502,7 +510,7 @@ def run(
         anything is written: the CLI removes there what ``--overwrite`` replaces, so
         that a scene refused at seeding leaves the earlier run as it was.
     """
-    from parsph.io import GaugeRecorder, VtkSeries, make_summary, write_summary
+    from parsph.io import GaugeRecorder, VtkSeries, make_summary
     from parsph.io.checkpoint import FOLDER, CheckpointError, disk_short, write_checkpoint
     from parsph.io.maxima import Maxima
     from parsph.io.snapshots import write_snapshot_h5
@@ -521,11 +529,19 @@ def run(
         before_writing()
     ck_record = scene_record(resolved)
     root = seam.is_root
+    problem = None
     if root:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        if scene.output.hdf5:
-            (out_dir / "snapshots").mkdir(exist_ok=True)
-        (out_dir / "scene.toml").write_text(ck_record["text"])
+        try:  # a folder that cannot be written, a full disk: the run's error, not a trace
+            out_dir.mkdir(parents=True, exist_ok=True)
+            if scene.output.hdf5:
+                (out_dir / "snapshots").mkdir(exist_ok=True)
+            _atomic_write_text(out_dir / "scene.toml", ck_record["text"])
+        except OSError as err:
+            problem = f"cannot write into {out_dir}: {err.strerror or err}"
+    if seam.size > 1:
+        problem = seam.bcast(problem)
+    if problem is not None:
+        raise SceneError("--out", problem)
     out = scene.output
     gauges = [g.position for g in scene.gauges]
     rec = (
@@ -621,9 +637,9 @@ def run(
         next_out, snap_index = rr["next_out"], rr["snap_index"]
         next_out = next_out if writes else np.inf
         if policy.every_time > 0:
-            stored = rr["next_checkpoint_time"]
-            after = _next_multiple(sim.t, policy.every_time)
-            next_ck_time = stored if sim.t < stored < np.inf else after
+            # the interval given now, from now (the run's own stored next time is the
+            # same for the same interval; a new one applied only after it, before)
+            next_ck_time = _next_multiple(sim.t, policy.every_time)
         wall_before, segments = rr["wall_s"], rr["segments"] + 1
         if rec is not None and rr["gauges"] is not None:
             rec = GaugeRecorder.from_state(rr["gauges"])
@@ -769,22 +785,62 @@ def run(
     if last_ck is not None:
         summary["checkpoint"] = str(last_ck.path)
     if root:
-        try:
-            if rec is not None:
-                rec.to_csv(out_dir / "gauges.csv")
-            if vtk is not None:
-                vtk.close()
-            if maxima is not None:
-                maxima.write(out_dir, max_grids)
-            if out.plots and status == "completed":
-                b.plot(sim, state, out_dir)
-        except OSError as err:  # a full disk: the summary says so, not a traceback
-            summary["status"] = "failed"
-            lost = f"the outputs are not all written: {err}"
-            summary["message"] = f"{message}; {lost}" if message else lost
-        try:
-            write_summary(out_dir, summary)
-        except OSError as err:
-            summary["status"] = "failed"
-            print(f"parsph: error: {out_dir / 'summary.json'} not written: {err}", file=sys.stderr)
+        plots = b if out.plots and status == "completed" else None
+        jobs = _final_outputs(rec, vtk, maxima, max_grids, plots, sim, state)
+        _write_final(out_dir, summary, message, jobs)
     return summary
+
+
+def _final_outputs(rec, vtk, maxima, max_grids, plots, sim, state) -> list:
+    """The files a run writes at its end, as (what, how) pairs."""
+    jobs = []
+    if rec is not None:
+        jobs.append(("gauges.csv", lambda out: rec.to_csv(out / "gauges.csv")))
+    if vtk is not None:
+        jobs.append(("the VTK collections", lambda out: vtk.close()))
+    if maxima is not None:
+        jobs.append(("the maxima grids", lambda out: maxima.write(out, max_grids)))
+    if plots is not None:
+        jobs.append(("the plots", lambda out: plots.plot(sim, state, out)))
+    return jobs
+
+
+def _write_final(out_dir: Path, summary: dict, message: str | None, jobs: list) -> None:
+    """Write the run's last outputs and its summary (rank 0), whatever the disk holds.
+
+    The summary goes first, saying the outputs are being written (a failed run until
+    they are), then each output through a temporary name, then the summary again as
+    the run ended: a full disk costs the outputs that did not fit, never a file cut
+    off under its name, and the summary on disk never says more than what landed
+    (before, gauges and maxima took the last room and ``summary.json`` was lost, or a
+    restart's kept the earlier segment's).  ``summary["status"]`` ends "failed" when
+    an output or the summary could not be written, and ``summary["summary_lost"]``
+    (not in any file) then says why the summary is not there."""
+    from parsph.io import write_summary
+
+    first = None
+    if jobs:
+        pending = "the run's last outputs were being written, and not all landed"
+        try:
+            write_summary(out_dir, summary | {"status": "failed", "message": pending})
+            first = pending
+        except OSError:
+            pass  # said below, if the last write fails too
+    lost = []
+    for what, job in jobs:
+        try:
+            job(out_dir)
+        except OSError as err:  # a full disk: the summary says so, not a traceback
+            lost.append(f"{what} not written: {err}")
+    if lost:
+        summary["status"] = "failed"
+        text = "; ".join(lost)
+        summary["message"] = f"{message}; {text}" if message else text
+    try:
+        write_summary(out_dir, summary)
+    except OSError as err:
+        summary["status"] = "failed"
+        summary["summary_lost"] = str(err)
+        there = f" (the one there says: {first})" if first else ""
+        where = out_dir / "summary.json"
+        print(f"parsph: error: {where} not written{there}: {err}", file=sys.stderr)

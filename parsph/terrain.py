@@ -309,7 +309,9 @@ def write_esri_ascii(
         f"ncols {ncols}\nnrows {nrows}\nxllcenter {x0!r}\nyllcenter {y0!r}\n"
         f"cellsize {cellsize!r}\nNODATA_value {nodata!r}\n"
     )
-    with open(path, "w") as fh:
+    from parsph.io.summary import atomic_path  # (parsph.io imports the terrain's users)
+
+    with atomic_path(Path(path)) as tmp, open(tmp, "w") as fh:  # never a grid cut off
         fh.write(header)
         np.savetxt(fh, z, fmt=fmt)
 

@@ -1245,3 +1245,136 @@ def test_a_disk_without_room_costs_the_checkpoints_and_snapshots_not_the_run(
     err = capsys.readouterr().err
     assert "not written" in err and "MB free on the disk" in err
     assert err.count("warning: snapshot") == 5  # t = 0, 0.1, 0.2, 0.3 and the end
+
+
+def test_a_vtk_frame_without_room_is_skipped_not_a_crash(tmp_path, monkeypatch, capsys):
+    """VTK's writer meeting a full disk crashed the process (a segmentation fault, no
+    summary, a frame's temporary left).  The room is asked first, as for HDF5: a frame
+    that does not fit is not written, with a warning, and the run goes on."""
+    pytest.importorskip("pyvista")
+    import parsph.io.vtk as vtk_mod
+
+    monkeypatch.setattr(vtk_mod, "disk_short", lambda *a: "0.1 MB needed, 0 MB free")
+    name, sets = DAM
+    s = _run((name, sets | {"output.vtk": "true"}), tmp_path / "v")
+    assert s["status"] == "completed"
+    assert "VTK frame of water not written" in capsys.readouterr().err
+    assert not list((tmp_path / "v").rglob("*.vtp")) and not list((tmp_path / "v").rglob(".*"))
+    assert json.loads((tmp_path / "v" / "summary.json").read_text())["status"] == "completed"
+
+
+def test_atomic_path_never_leaves_a_file_cut_off():
+    """A write that fails leaves the earlier whole file (or none), and no temporary."""
+    import tempfile
+
+    from parsph.io.summary import atomic_path
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "gauges.csv"
+        path.write_text("whole\n")
+        with pytest.raises(OSError), atomic_path(path) as tmp:
+            tmp.write_text("cut of")
+            raise OSError(28, "No space left on device")
+        assert path.read_text() == "whole\n" and os.listdir(d) == ["gauges.csv"]
+        with atomic_path(path) as tmp:
+            assert tmp.suffix == ".csv" and tmp.parent == path.parent
+            tmp.write_text("new\n")
+        assert path.read_text() == "new\n" and os.listdir(d) == ["gauges.csv"]
+
+
+def test_outputs_a_full_disk_refuses_at_the_end_leave_a_summary_that_says_so(
+    tmp_path, monkeypatch, capsys
+):
+    """The run's last outputs (gauges, maxima, plots) took the last room and
+    summary.json was lost while stdout named it, or a restart's outputs cut off the
+    earlier whole ones.  Now each goes through a temporary name, the summary says
+    which did not land, and a summary that cannot be written is said to be lost."""
+    from parsph.cli import main
+    from parsph.io import maxima as maxima_mod
+    from parsph.io import summary as summary_mod
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(maxima_mod.Maxima, "write", full)
+    out = tmp_path / "m"
+    args = ["run", DAM[0], "--out", str(out), "--quiet"]
+    args += sum((["--set", f"{k}={v}"] for k, v in DAM[1].items()), [])
+    assert main(args) == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and "maxima grids not written" in s["message"]
+    assert s["metrics"]["l1_depth_error_rel"] > 0  # the run's numbers are kept
+    assert "summary in" in capsys.readouterr().out
+    # the summary too: the one on disk says the outputs did not all land
+    writes = []
+    real = summary_mod.write_summary
+
+    def first_only(folder, summary):
+        writes.append(summary["status"])
+        if len(writes) > 1:
+            full()
+        return real(folder, summary)
+
+    monkeypatch.setattr(summary_mod, "write_summary", first_only)
+    monkeypatch.setattr("parsph.io.write_summary", first_only)
+    assert main(args + ["--overwrite"]) == 1
+    captured = capsys.readouterr()
+    assert "summary.json not written: [Errno 28]" in captured.out
+    assert "summary.json not written (the one there says" in captured.err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and "not all landed" in s["message"]
+
+
+def test_a_restart_without_room_for_the_earlier_snapshots_warns_and_runs(
+    tmp_path, monkeypatch, capsys
+):
+    """A restart into another folder copies the earlier snapshots; a full disk crashed
+    it (a traceback, no summary, a snapshot cut off under its name).  Now the ones not
+    copied are named in a warning and the run goes on."""
+    out = tmp_path / "a"
+    _run(DAM, out, checkpoints=CheckpointPolicy(every_time=0.2))
+    ck = next(p for p in list_checkpoints(out) if 0.2 <= read_checkpoint(p).t < 0.3)
+    real = shutil.copy2
+
+    def cut_off(src, dst, *a, **k):
+        if str(src).endswith(".h5") and "snap_00001" in str(src):
+            Path(dst).write_bytes(Path(src).read_bytes()[:100])
+            raise OSError(28, "No space left on device")
+        return real(src, dst, *a, **k)
+
+    monkeypatch.setattr(shutil, "copy2", cut_off)
+    s = _restart(ck, tmp_path / "b")
+    assert s["status"] == "completed"
+    assert "1 snapshot(s) of the run before the restart are not in" in capsys.readouterr().err
+    names = sorted(p.name for p in (tmp_path / "b" / "snapshots").iterdir())
+    assert names == ["snap_00000.h5", "snap_00002.h5", "snap_00003.h5", "snap_00004.h5"]
+
+
+def test_an_output_folder_that_cannot_be_written_is_the_runs_error(tmp_path, monkeypatch, capsys):
+    """An existing ``--out`` that cannot be written (read-only), or a disk full from the
+    start, gave a traceback (and an empty scene.toml); now exit 2, naming it."""
+    from parsph import run as run_mod
+    from parsph.cli import main
+
+    def read_only(path, text):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(run_mod, "_atomic_write_text", read_only)
+    out = tmp_path / "ro"
+    out.mkdir()
+    assert main(["run", DAM[0], "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write into" in err and "Read-only file system" in err
+    assert not (out / "scene.toml").exists()
+
+
+def test_a_restart_takes_the_checkpoint_interval_it_is_given_at_once(tmp_path):
+    """A restart with another ``--checkpoint-every-time`` kept the next time of the
+    earlier interval: from a checkpoint at 0.2 s of a 0.2 s interval, given 0.05 s,
+    the first came at 0.4 s, none in between."""
+    out = tmp_path / "a"
+    _run(DAM, out, checkpoints=CheckpointPolicy(every_time=0.2, keep=0))
+    ck = next(p for p in list_checkpoints(out) if 0.2 <= read_checkpoint(p).t < 0.25)
+    _restart(ck, tmp_path / "b", checkpoints=CheckpointPolicy(every_time=0.05, keep=0))
+    times = sorted(read_checkpoint(p).t for p in list_checkpoints(tmp_path / "b"))
+    assert times[:3] == pytest.approx([0.25, 0.3, 0.35], abs=0.01)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from parsph.io.summary import atomic_path
+
 
 class GaugeRecorder:
     """Record values of several quantities at several gauges over time.
@@ -103,9 +105,10 @@ class GaugeRecorder:
         table = np.column_stack([t, values.reshape(len(t), -1)])
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savetxt(
-            path, table, fmt="%.17g", delimiter=",", header=",".join(self.columns()), comments=""
-        )
+        with atomic_path(path) as tmp:
+            np.savetxt(
+                tmp, table, fmt="%.17g", delimiter=",", header=",".join(self.columns()), comments=""
+            )
         return path
 
     def state(self) -> dict[str, np.ndarray]:

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from parsph.io.summary import atomic_path
+
 LAYER_COLORS = {"water": "tab:blue", "soil": "saddlebrown"}
 
 
@@ -26,7 +28,8 @@ def _save(fig: Any, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(path, dpi=120, bbox_inches="tight")
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=120, bbox_inches="tight")
     finally:
         plt.close(fig)
     return path

@@ -7,6 +7,8 @@ import os
 import platform
 from pathlib import Path
 
+from parsph.io.summary import atomic_path
+
 
 def machine_info() -> str:
     """A short description of this machine: processor and number of CPUs."""
@@ -21,7 +23,7 @@ def write_rows_csv(path: Path, rows: list[dict], columns: list[str]) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for r in rows:

@@ -10,13 +10,16 @@ Layout::
 
 from __future__ import annotations
 
+import errno
 import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from parsph.io.summary import _atomic_write_text
+from parsph.io.checkpoint import disk_short
+from parsph.io.summary import _atomic_write_text, atomic_path
 
 
 def _pyvista():
@@ -25,6 +28,15 @@ def _pyvista():
     import pyvista as pv
 
     return pv
+
+
+def frame_bytes(cloud: Any) -> int:
+    """Room a frame of ``cloud`` (a pyvista PolyData) may take on disk: its points and
+    point arrays base64-encoded, 4/3 of their bytes (VTK's XML binary format), as if
+    uncompressed."""
+    data = cloud.points.nbytes
+    data += sum(np.asarray(cloud.point_data[k]).nbytes for k in cloud.point_data.keys())
+    return (4 * data) // 3
 
 
 def points_3d(x: np.ndarray, eta: np.ndarray | None = None) -> np.ndarray:
@@ -143,9 +155,13 @@ class VtkSeries:
         cloud = pv.PolyData(points_3d(x, fields.get("eta")))
         for name, values in fields.items():
             _set_point_data(cloud, name, pad_field(values))
-        tmp = path.with_name(f".{path.stem}.tmp.vtp")
-        cloud.save(tmp, binary=True)
-        os.replace(tmp, path)
+        # VTK's writer meeting a full disk crashed the process (a segmentation fault,
+        # no summary): the room is asked for first, as for an HDF5 file
+        why = disk_short(path.parent, frame_bytes(cloud), len(fields) + 1)
+        if why is not None:
+            raise OSError(errno.ENOSPC, f"frame {path.name} not written: {why}")
+        with atomic_path(path) as tmp:
+            cloud.save(tmp, binary=True)
         entries.append((float(t), path.relative_to(self.out_dir).as_posix()))
         self.close()
         return path
@@ -173,7 +189,11 @@ class VtkSeries:
             there = Path(source) / rel if source is not None else here
             if not here.exists() and there.exists():
                 here.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(there, here)
+                try:
+                    with atomic_path(here) as tmp:
+                        shutil.copy2(there, tmp)
+                except OSError:  # a full disk: listed as missing, none cut off
+                    pass
             if not here.exists():
                 missing.append(rel)
         return missing

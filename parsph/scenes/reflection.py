@@ -97,6 +97,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from parsph.exact import stoker_state
+from parsph.io.summary import atomic_path
 from parsph.scenes import BuiltinScene, check_ranges, positive
 
 if TYPE_CHECKING:
@@ -315,8 +316,11 @@ class _OpenScene(BuiltinScene):
         ax.grid(alpha=0.3)
         path = out_dir / "reflection.png"
         fig.tight_layout()
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
+        try:
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=120)
+        finally:
+            plt.close(fig)
         return paths + [path]
 
 
