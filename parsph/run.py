@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from parsph import __version__
-from parsph.io.summary import _atomic_write_text
+from parsph.io.summary import _atomic_write_text, atomic_path
 from parsph.parallel import Seam, SerialSeam
 from parsph.progress import Progress
 from parsph.scene import Scene, SceneError
@@ -442,8 +442,6 @@ def _copy_snapshots(source: Path, out_dir: Path, count: int) -> None:
 
     if source.resolve() == out_dir.resolve():
         return
-    from parsph.io.summary import atomic_path
-
     missing = []
     for i in range(count):
         name = f"snapshots/snap_{i:05d}.h5"
@@ -822,7 +820,8 @@ def _write_final(out_dir: Path, summary: dict, message: str | None, jobs: list) 
     if jobs:
         pending = "the run's last outputs were being written, and not all landed"
         try:
-            write_summary(out_dir, summary | {"status": "failed", "message": pending})
+            said = f"{message}; {pending}" if message else pending
+            write_summary(out_dir, summary | {"status": "failed", "message": said})
             first = pending
         except OSError:
             pass  # said below, if the last write fails too
