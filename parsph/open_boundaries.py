@@ -966,7 +966,7 @@ class OpenBoundaries:
             g = self._buffer(inf, own, r_in)
             if g is not None:
                 parts.append(g)
-                reach = max(reach, SUPPORT * float(g["l"].max()))
+                reach = max(reach, SUPPORT * float(g["l"].max(initial=0.0)))
         if len(parts) == 1:
             return own, reach
         return {key: np.concatenate([p[key] for p in parts]) for key in own}, reach
@@ -1259,12 +1259,17 @@ class OpenBoundaries:
                 net = self.net
                 gone |= crossed_out(x_old, x, net.p0, net.t, net.n, net.length)
         for inf in self.inflows:
-            _, d, along = inf.geom.nearest(x, 0.0)
-            gone |= (d < 0.0) & along
+            gone |= self.leaving_inflow(inf, x)
             if path:
                 geom = inf.geom
                 gone |= crossed_out(x_old, x, geom.p0, geom.t, geom.n, geom.length)
         return gone
+
+    @staticmethod
+    def leaving_inflow(inf: InflowLine, x: np.ndarray) -> np.ndarray:
+        """Which positions ``x`` lie behind the inflow line ``inf`` (within its extent)."""
+        _, d, along = inf.geom.nearest(x, 0.0)
+        return (d < 0.0) & along
 
     def after_step(
         self,

@@ -97,9 +97,9 @@ File layout
     name = "G1"             # optional, default "G<n>"; unique
     position = [12.0]       # dim numbers, inside the extent
 
-    [numerics]              # optional: cfl (0 < cfl <= 1), l_factor, alpha, beta,
+    [numerics]              # optional: cfl (0 < cfl <= 1), l_factor (1-3), alpha, beta,
     cfl = 0.25              #   depth_floor, dt_max, bulk, bulk_depth, soil_relax,
-                            #   water_relax, water_relax_width (> 0), stretch_cap,
+                            #   water_relax, water_relax_width (> 0), stretch_cap (0, >= 1),
                             #   edge_noise, sparse_fill, water_fill_holes,
                             #   water_relax_inside (booleans)
                             #   (parsph.scene.Numerics)
@@ -720,16 +720,26 @@ def _check_layer_values(
         if bad is None:
             continue
         at = ", ".join(f"{c:.10g}" for c in bad.point)
+        if bad.key == "terrain":
+            raise SceneError(
+                "terrain.expr",
+                f"the terrain is {bad.value:.6g} at the lattice point ({at}) that "
+                f"{name}.regions[{k}] fills to its level: it must be finite wherever a "
+                "region seeds (the terrain check samples fewer points)",
+            )
         if bad.key == "depth":
-            field, what, limit = f"{name}.regions[{k}].depth", "initial depth", f"{h_max:.3g} m"
+            key = "level" if region.level is not None else "depth"
+            key = "raster" if region.raster is not None else key
+            field, what, limit = f"{name}.regions[{k}].{key}", "initial depth", f"{h_max:.3g} m"
         else:
             field = f"{name}.regions[{k}].velocity[{bad.component}]"
             what, limit = "initial velocity", f"{v_max:.3g} m/s"
         why = (
             "not finite"
             if not math.isfinite(bad.value)
-            else f"above {limit}, at which the CFL step alone would need more than "
-            f"{MAX_STEPS:.0e} steps to reach t_end"
+            else f"above {limit}, at which the CFL step alone, numerics.cfl "
+            f"({num.cfl:g}) x l_factor ({num.l_factor:g}) x spacing ({layer.spacing:g} m) "
+            f"/ speed, would need more than {MAX_STEPS:.0e} steps to reach t_end"
         )
         raise SceneError(
             field,
@@ -737,6 +747,31 @@ def _check_layer_values(
             f"{why}: it must be finite at every lattice point the region seeds (the "
             "velocity where the depth is > 0)",
         )
+
+
+def _check_open_levels(lines, layer, bed, t_end: float, num: Numerics) -> None:
+    """Raise when an open line's level stands so far above the terrain along it that
+    the depth it imposes makes the CFL step too short for the run, as for an initial
+    depth (:func:`_check_layer_values`): a level of 1e10 m over a flat bed crashed in
+    the rates (a division by zero inside Numba), no summary written."""
+    v_max = MAX_STEPS * num.cfl * num.l_factor * layer.spacing / t_end
+    h_max = v_max * v_max / _G
+    for k, line in enumerate(lines):
+        pts = np.asarray(line.points, float)
+        if len(pts) > 1:  # the line's points and 16 more along each segment
+            f = np.linspace(0.0, 1.0, 18)[:, None, None]
+            pts = (pts[:-1] + f * (pts[1:] - pts[:-1])).reshape(-1, pts.shape[1])
+        levels = [line.level] if np.isscalar(line.level) else [v for _, v in line.level]
+        depth = max(levels) - float(np.min(bed.elevation(pts)))
+        if depth > h_max:
+            raise SceneError(
+                f"open[{k}].level",
+                f"{max(levels):.6g} stands {depth:.3g} m above the terrain's lowest point "
+                f"on the line, above {h_max:.3g} m, at which the CFL step alone, "
+                f"numerics.cfl ({num.cfl:g}) x l_factor ({num.l_factor:g}) x spacing "
+                f"({layer.spacing:g} m) / speed, would need more than {MAX_STEPS:.0e} steps "
+                "to reach t_end",
+            )
 
 
 def _no_seed_reason(region: Region, res, spacing: float) -> str:
@@ -1042,6 +1077,42 @@ def _check_coincident(items: list[tuple[str, str, tuple]], dim: int, tol: float)
                     )
 
 
+def _check_walls_coincident(walls, dim: int, tol: float) -> None:
+    """Raise when a wall lies on another wall, or on itself, facing the same way: the
+    same point in 1D; in 2D a segment running along another in the same direction
+    over more than ``tol``.  Each copy added its own images, as a second wall: a lake
+    at rest moved at 0.05 m/s beside a wall listed twice, in 1D and 2D.  A wall drawn
+    both ways (a thin wall between two basins) faces both ways and is kept."""
+    pts = [np.asarray(w.points, float) for w in walls]
+    for j in range(len(pts)):
+        for i in range(j + 1):
+            if dim == 1:
+                if i < j and abs(pts[j][0][0] - pts[i][0][0]) < tol:
+                    raise SceneError(
+                        f"walls[{j}].points[0]",
+                        f"the point x = {pts[j][0][0]:.10g} is walls[{i}]'s (x = "
+                        f"{pts[i][0][0]:.10g}; points closer than {ON_LINE:g} spacing = "
+                        f"{tol:g} m coincide): a wall listed twice acts twice",
+                    )
+                continue
+            sj, si = _segments(pts[j]), _segments(pts[i])
+            for k, m in _near_pairs(sj, si, tol):
+                if i == j and m >= k:  # each pair of a wall's own segments once
+                    continue
+                (b0, b1), (a0, a1) = sj[k], si[m]
+                if float((b1 - b0) @ (a1 - a0)) <= 0.0:  # facing the other way
+                    continue
+                if _lies_along(a0, a1, b0, b1, tol) or _lies_along(b0, b1, a0, a1, tol):
+                    where = "its own" if i == j else f"walls[{i}]'s"
+                    raise SceneError(
+                        f"walls[{j}].points",
+                        f"its segment {k} ({_fmt_pt(b0)} to {_fmt_pt(b1)}) runs along "
+                        f"{where} segment {m} ({_fmt_pt(a0)} to {_fmt_pt(a1)}) the same way "
+                        f"(lines closer than {ON_LINE:g} spacing = {tol:g} m coincide): a "
+                        "wall listed twice acts twice; a thin wall is drawn both ways",
+                    )
+
+
 def _check_open_shapes(lines: tuple[OpenLine, ...], tol: float) -> None:
     """Raise on open polylines the open-boundary code does not handle (2D).
 
@@ -1184,6 +1255,7 @@ def _check_boundaries(walls, open_lines, inflow, dim: int, spacing: float) -> No
     items = [("wall", f"walls[{k}]", w.points) for k, w in enumerate(walls)]
     items += [("open", f"open[{k}]", ln.points) for k, ln in enumerate(open_lines)]
     items += [("inflow", f"inflow[{k}]", f.points) for k, f in enumerate(inflow)]
+    _check_walls_coincident(walls, dim, tol)
     _check_coincident(items, dim, tol)
     if dim == 2 and open_lines:
         _check_open_shapes(open_lines, tol)
@@ -1265,13 +1337,18 @@ def _parse_dataclass(d: Mapping, key: str, cls: type) -> Any:
 
 
 _NUMERICS_RULES = {
-    "l_factor": ("> 0", lambda v: v > 0),
+    # a kernel support of 2 to 6 seeding spacings: below, lattice neighbours did not
+    # see each other (0.3: every particle of a lake slid down its bed, no warning);
+    # far above, a kernel spans the scene (1000: one step for the whole run)
+    "l_factor": ("in [1, 3]", lambda v: 1.0 <= v <= 3.0),
     "alpha": (">= 0", lambda v: v >= 0),
     "beta": (">= 0", lambda v: v >= 0),
     "soil_relax": (">= 0", lambda v: v >= 0),
     "water_relax": (">= 0", lambda v: v >= 0),
     "water_relax_width": ("> 0", lambda v: v > 0),
-    "stretch_cap": (">= 0", lambda v: v >= 0),
+    # a cap below one seeding smoothing length stopped every depth from ever falling
+    # (dam-break-dry: L1 0.064 against 0.0022)
+    "stretch_cap": ("0 (off) or >= 1", lambda v: v == 0 or v >= 1),
     "edge_noise": (">= 0", lambda v: v >= 0),
     "depth_floor": ("> 0", lambda v: v > 0),
     "dt_max": ("> 0", lambda v: v > 0),
@@ -1474,6 +1551,7 @@ def scene_from_dict(
     if bed is not None:
         for layer, lname in ((water, "water"), (soil, "soil")):
             _check_layer_values(layer, lname, bed, terrain.extent, check_files, t_end, numerics)
+        _check_open_levels(open_lines, water or soil, bed, t_end, numerics)
         _check_layer_seeds(water, "water", bed, terrain.extent, bool(inflow), check_files)
         _check_layer_seeds(soil, "soil", bed, terrain.extent, False, check_files)
     return Scene(

@@ -176,18 +176,29 @@ def first_non_finite(
     the clip at 0: a NaN or -inf is not a dry point but an error), a velocity
     expression where the depth is > 0 (where a particle is seeded; the depth over
     ``terrain``, walls and a soil layer under the water not considered, so possibly a
-    few more points than the seeding keeps).  Levels and rasters are finite by
-    validation and are not evaluated, nor are constants within the bounds; a region
-    with nothing to evaluate is not visited at all (a depth raster is read, relative
-    to ``base_dir``, only for a velocity expression).
+    few more points than the seeding keeps).  A level fills the region to depths
+    ``level - Z`` and a raster gives its own: both are evaluated against
+    ``max_depth`` where it is finite (a level of 1e200 m hung a run, a raster cell of
+    1e200 m completed one with particles at 1e99 m), and a level where the terrain
+    is not finite (key ``terrain``: between the terrain check's samples a NaN band
+    left a hole in the lake, dry).  Constants within the bounds are not evaluated; a
+    region with nothing to evaluate is not visited at all (a depth raster is read,
+    relative to ``base_dir``, for a velocity expression or a finite ``max_depth``).
     """
-    if not (_needs_look(region.depth, max_depth) or _velocity_look(region, max_speed)):
+    filled = region.level is not None or region.raster is not None
+    if not (
+        _needs_look(region.depth, max_depth)
+        or _velocity_look(region, max_speed)
+        or region.level is not None
+        or (region.raster is not None and math.isfinite(max_depth))
+    ):
         return None
     depth = depth_function(region, base_dir)
     with np.errstate(all="ignore"):  # a non-finite value is what is looked for here
         return _first_non_finite(
-            region, terrain, extent, spacing, earlier, chunk, depth, max_depth, max_speed
-        )
+            region, terrain, extent, spacing, earlier, chunk, depth, max_depth, max_speed,
+            filled,
+        )  # fmt: skip
 
 
 def _needs_look(spec, limit: float) -> bool:
@@ -199,7 +210,9 @@ def _velocity_look(region: Region, limit: float) -> bool:
     return any(_needs_look(c, limit) for c in (region.velocity or ()))
 
 
-def _first_non_finite(region, terrain, extent, spacing, earlier, chunk, depth, h_max, v_max):
+def _first_non_finite(
+    region, terrain, extent, spacing, earlier, chunk, depth, h_max, v_max, filled=False
+):
     for p, free in _region_points(region, extent, spacing, earlier, chunk):
         p = p[free]
         if len(p) == 0:
@@ -210,7 +223,17 @@ def _first_non_finite(region, terrain, extent, spacing, earlier, chunk, depth, h
             if bad.any():
                 i = int(np.argmax(bad))
                 return NonFinite("depth", 0, tuple(float(c) for c in p[i]), float(raw[i]))
-        wet = p[depth(p, terrain.elevation(p)) > 0.0]
+        z = terrain.elevation(p)
+        h = depth(p, z)
+        if filled:
+            if region.level is not None and not np.isfinite(z).all():
+                i = int(np.argmax(~np.isfinite(z)))
+                return NonFinite("terrain", 0, tuple(float(c) for c in p[i]), float(z[i]))
+            bad = ~np.isfinite(h) | (h > h_max)
+            if bad.any():
+                i = int(np.argmax(bad))
+                return NonFinite("depth", 0, tuple(float(c) for c in p[i]), float(h[i]))
+        wet = p[h > 0.0]
         for d, comp in enumerate(region.velocity or ()):
             if not _needs_look(comp, v_max) or len(wet) == 0:
                 continue

@@ -80,6 +80,18 @@ def _vhv(hess: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.einsum("na,nab,nb->n", v, hess, v)
 
 
+def _divided_by_zero(err: BaseException) -> bool:
+    """Whether ``err`` is, or was raised from, a ZeroDivisionError (a Numba kernel's
+    parallel region reports it as a SystemError caused by it)."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, ZeroDivisionError):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
+
+
 def _cos2(gz: np.ndarray) -> np.ndarray:
     """:math:`\\kappa = \\cos^2\\theta = 1/(1 + |G|^2)` of bed gradients G, (n, d)."""
     return 1.0 / (1.0 + np.sum(gz**2, axis=1))
@@ -308,6 +320,8 @@ class Simulation:
             self.soil is not None and scene.soil.follow_bed and not self.curvature and not planar
         )
         self.open = self._open_boundaries(scene, base_dir)
+        if check_walls:
+            self._check_seeded_inside_open_lines()
         self.t = 0.0
         self.steps = 0
         self.dt = 0.0
@@ -396,6 +410,20 @@ class Simulation:
                     f"(one behind it at ({at}); behind: {side}), but {what}: limit the "
                     "regions to its fluid side",
                 )
+        # a 1D wall is a point: whatever lies behind it is outside the scene, however
+        # far (water behind a wall at x = 2 ran out of the extent and through the wall)
+        for k, seg in zip(self.walls.wall_of, self.walls.segments) if self.dim == 1 else ():
+            d = (x[:, 0] - seg.p0[0]) * seg.n[0]
+            if np.any(d < -1e-9 * reach):
+                i = int(np.argmin(d))
+                side = "x > " if seg.n[0] > 0 else "x < "
+                raise SceneError(
+                    f"walls[{k}].points",
+                    f"a particle is seeded behind this wall, at x = {x[i, 0]:.10g}; a 1D "
+                    f"wall holds the fluid on the side towards the extent's middle "
+                    f"({side}{seg.p0[0]:.10g} here; a wall at the middle takes x below it): "
+                    "limit the regions to that side",
+                )
         # a closed wall holds the fluid on one side as a whole: inside a basin drawn
         # counter-clockwise, outside an obstacle drawn clockwise; a region beyond it
         # (farther than a kernel: not caught above) was seeded there and ran apart
@@ -414,6 +442,38 @@ class Simulation:
                 f"a particle is seeded {where}, at ({at}): limit the regions to the fluid "
                 "side of the closed walls",
             )
+
+    def _check_seeded_inside_open_lines(self) -> None:
+        """Refuse particles seeded outside an open line or behind an inflow line, which
+        the first step would remove (:meth:`OpenBoundaries.leaving`): water seeded on
+        both sides of a 1D inflow at x = 3 ran with 71 of its 100 particles, its mass
+        change measured after.  Those within a kernel of the line on both sides are
+        refused by :meth:`_check_wall_sides` (in 2D); these are the rest.  Collective:
+        the same particle (the lowest gid) named on every rank."""
+        found = []
+        for name, ob in self.open.items():
+            lay = self.layers[name]
+            gone = np.flatnonzero(ob.leaving(lay.x))
+            if len(gone):
+                i = gone[np.argmin(lay.gid[gone])]
+                found.append((int(lay.gid[i]), name, tuple(float(c) for c in lay.x[i])))
+        heard = [h for h in self.seam.allgather(min(found) if found else None) if h is not None]
+        if not heard:
+            return
+        _, name, pos = min(heard)
+        ob = self.open[name]
+        x = np.array([pos])
+        if ob.net is not None and ob.net.locate(x)[5][0]:
+            kind, k = "open", int(ob.net.line[ob.net.locate(x)[0][0]])
+        else:  # behind an inflow line: the first it is behind
+            kind = "inflow"
+            k = next(j for j, f in enumerate(ob.inflows) if ob.leaving_inflow(f, x)[0])
+        what = "outside this open line" if kind == "open" else "behind this inflow line"
+        raise SceneError(
+            f"{kind}[{k}].points",
+            f"a {name} particle is seeded {what}, at ({', '.join(f'{c:.10g}' for c in pos)}), "
+            "where the first step would remove it: limit the regions to the line's fluid side",
+        )
 
     def _speed_scales(self) -> tuple[float, float, float]:
         """What :meth:`speed_bound` is made of, from the seeded state: the highest
@@ -1088,24 +1148,24 @@ class Simulation:
             # no water above, or a flat bed under every particle: kappa = 1, the load's
             # gradient is part of grad(eta) and nothing is added
             load = NO_LOAD
-        accel, dlnh, deficit, grad_eta, g_load, short = water.water_rates(
-            wk.x,
-            wk.v,
-            wk.h,
-            wk.V,
-            wk.l,
-            wk.eta,
-            wk.start,
-            wk.nbr,
-            n,
-            self.num.alpha,
-            self.g,
-            self.num.depth_floor,
-            moments,
-            fk,
-            self.num.beta,
-            load,
-        )
+        try:
+            rates = self._kernel_rates(wk, n, moments, fk, load)
+        except (ZeroDivisionError, SystemError) as err:
+            if not _divided_by_zero(err):
+                raise
+            # Numba divides by a zero the state reached (an open line's level of 1e10 m
+            # over a 0.3 m lake: a traceback, no summary); the run fails with its
+            # summary instead, on every rank together (nothing collective since the
+            # step's sources)
+            if self._pending is None:
+                self._pending = (
+                    f"the {name} rates divided by zero at t={self.t:.6g} s: the state is "
+                    "not one the step can take (a depth or smoothing length of 0 or "
+                    "beyond floating point)",
+                    {"term": f"{name} rates"},
+                )
+            self._raise_pending()
+        accel, dlnh, deficit, grad_eta, g_load, short = rates
         x = wk.x[:n]
         if self.num.sparse_fill:
             # where the kernel moments cannot be inverted the base's slope is taken
@@ -1235,6 +1295,13 @@ class Simulation:
             dlnh = np.where(wk.l[:n] >= cap, np.maximum(dlnh, 0.0), dlnh)
         self._check_term(name, x, accel, f"{name} edge term (surface drop at a front)")
         return accel, dlnh
+
+    def _kernel_rates(self, wk: Work, n: int, moments, fk, load) -> tuple:
+        """:func:`parsph.physics.water.water_rates` of ``wk``'s ``n`` owned particles."""
+        return water.water_rates(
+            wk.x, wk.v, wk.h, wk.V, wk.l, wk.eta, wk.start, wk.nbr, n, self.num.alpha,
+            self.g, self.num.depth_floor, moments, fk, self.num.beta, load,
+        )  # fmt: skip
 
     def _relax_time(self, wk: Work, idx) -> tuple[np.ndarray, np.ndarray]:
         """Depths (floored) of ``wk``'s particles ``idx`` and their local CFL times

@@ -13,6 +13,7 @@ Both expose ``extent``, ``contains(pos)``, ``elevation(pos)`` and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -174,8 +175,8 @@ def _check_header(h: dict[str, float], name: str) -> tuple[int, int, float, floa
     ncols, nrows, cs = h["ncols"], h["nrows"], h["cellsize"]
     if ncols != int(ncols) or nrows != int(nrows) or ncols < 1 or nrows < 1:
         raise TerrainError(f"{name}: malformed header: ncols/nrows must be positive integers")
-    if not cs > 0:
-        raise TerrainError(f"{name}: malformed header: cellsize must be > 0, got {cs}")
+    if not 0 < cs < math.inf:
+        raise TerrainError(f"{name}: malformed header: cellsize must be finite and > 0, got {cs}")
     origin = []
     for axis in ("x", "y"):
         corner, centre = h.get(f"{axis}llcorner"), h.get(f"{axis}llcenter")
@@ -184,6 +185,9 @@ def _check_header(h: dict[str, float], name: str) -> tuple[int, int, float, floa
                 f"{name}: malformed header: need exactly one of {axis}llcorner, {axis}llcenter"
             )
         origin.append(centre if centre is not None else corner + 0.5 * cs)
+        if not math.isfinite(origin[-1]):
+            key = f"{axis}llcenter" if centre is not None else f"{axis}llcorner"
+            raise TerrainError(f"{name}: malformed header: {key} must be finite, got {origin[-1]}")
     return int(ncols), int(nrows), cs, origin[0], origin[1]
 
 

@@ -401,3 +401,129 @@ def test_restored_particles_are_the_simulations_own():
     b.water.h[3] += 0.5
     assert layers["water"]["h"][3] == a.water.h[3]
     assert a.volume() == pytest.approx(0.2 * 1.0, rel=1e-12)  # the water by default
+
+
+def _lake(**tables) -> dict:
+    """``LAKE_1D`` (flat, walls at both ends) with tables replaced or added."""
+    import copy
+
+    d = copy.deepcopy(LAKE_1D)
+    d.update(copy.deepcopy(tables))
+    return d
+
+
+def _refused(d: dict) -> SceneError:
+    """The error of building the simulation of ``d`` (scene checks and seeding)."""
+    from parsph.simulation import Simulation
+
+    return _field(lambda: Simulation(scene_from_dict(d)))
+
+
+def test_water_seeded_behind_an_inflow_or_outside_an_open_line_is_refused():
+    """The first step removed it without a word (an inflow at x = 3 in a 1D lake: 71 of
+    100 particles ran, the mass change measured after the removal)."""
+    walls = [{"points": [[10.0]]}]
+    inflow = [{"points": [[3.0]], "discharge": 0.1}]
+    err = _refused(_lake(walls=walls, inflow=inflow))
+    assert err.field == "inflow[0].points" and "behind this inflow line" in str(err)
+    box = [{"kind": "box", "lo": [0.0], "hi": [2.0], "level": 0.5}]
+    water = {"spacing": 0.5, "regions": box}
+    err = _refused(_lake(water=water, walls=walls, open=[{"points": [[3.0]], "level": 0.5}]))
+    assert err.field == "open[0].points" and "outside this open line" in str(err)
+    # on the fluid side, as before
+    from parsph.simulation import Simulation
+
+    Simulation(scene_from_dict(_lake(walls=walls, inflow=[{"points": [[0.0]], "discharge": 0.1}])))
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+def test_a_wall_listed_twice_is_refused_a_thin_wall_is_kept(dim):
+    """Each copy of a wall added its own images (a lake at rest moved at 0.05 m/s), as a
+    closed wall whose last segment repeats its first; a wall drawn both ways is one
+    thin wall between two basins, and is kept."""
+    if dim == 1:
+        err = _field(scene_from_dict, _lake(walls=[{"points": [[0.0]]}, {"points": [[0.0]]}]))
+        assert err.field == "walls[1].points[0]" and "listed twice" in str(err)
+        return
+    box = {"points": [[0, 0], [10, 0], [10, 4], [0, 4], [0, 0]]}
+    err = _field(scene_from_dict, dict(BASIN_2D, walls=[box, box]))
+    assert err.field == "walls[1].points" and "the same way" in str(err)
+    again = {"points": [[0, 0], [10, 0], [10, 4], [0, 4], [0, 0], [5, 0]]}
+    err = _field(scene_from_dict, dict(BASIN_2D, walls=[again]))
+    assert err.field == "walls[0].points" and "its own" in str(err)
+    thin = [{"points": [[5, 0], [5, 4]]}, {"points": [[5, 4], [5, 0]]}]
+    scene_from_dict(dict(BASIN_2D, walls=[box, *thin]))
+
+
+def test_water_behind_a_1d_wall_is_refused_however_far():
+    """A 1D wall holds the fluid towards the extent's middle; water seeded behind it ran
+    out of the extent and through the wall (only the energy warning said anything)."""
+    box = [{"kind": "box", "lo": [0.0], "hi": [1.9], "depth": 0.3}]
+    err = _refused(_lake(water={"spacing": 0.1, "regions": box}, walls=[{"points": [[2.0]]}]))
+    assert err.field == "walls[0].points" and "behind this wall" in str(err)
+    assert "x > 2" in str(err)
+
+
+def test_a_level_the_step_cannot_take_and_a_nan_terrain_under_a_level_are_refused():
+    """A level of 1e200 m hung a 0.2 s run (levels were not checked as depths were),
+    and a terrain NaN between the terrain check's samples left a hole in the lake."""
+    err = _field(scene_from_dict, _lake(water={"spacing": 0.5, "regions": [
+        {"kind": "all", "level": 1e200}]}))  # fmt: skip
+    assert err.field == "water.regions[0].level" and "1e+200" in str(err)
+    terrain = {"extent": [[0.0, 10.0]], "expr": "0.01*sqrt((x-5.25)**2-0.0001)"}
+    err = _field(scene_from_dict, _lake(terrain=terrain))
+    assert err.field == "terrain.expr" and "nan" in str(err) and "(5.25)" in str(err)
+
+
+@pytest.mark.parametrize(
+    "key, value", [("l_factor", 0.3), ("l_factor", 1000.0), ("stretch_cap", 0.5)]
+)
+def test_numerics_that_break_the_kernel_are_refused(key, value):
+    """l_factor 0.3: lattice neighbours did not see each other (a lake slid down its
+    bed); 1000: one step for the whole run; a stretch cap below 1 kept every depth
+    from falling (a dam break's L1 0.064 against 0.0022)."""
+    err = _field(scene_from_dict, _lake(numerics={key: value}))
+    assert err.field == f"numerics.{key}"
+
+
+def test_a_layer_that_leaves_entirely_through_an_open_end_plots_and_completes(tmp_path):
+    """The 1D profile's height range took the highest top of every layer, and an empty
+    one crashed it after the run (no summary)."""
+    from parsph.run import Resolved, run
+    from parsph.scenes import BuiltinScene
+
+    d = _lake(
+        water={"spacing": 0.1, "regions": [
+            {"kind": "box", "lo": [8.5], "hi": [9.9], "depth": 0.05, "velocity": [5.0]}]},
+        walls=[], open=[{"points": [[10.0]], "level": 0.0, "treatment": "outflow"}],
+        gauges=[],
+    )  # fmt: skip
+    d["scene"]["t_end"] = 1.5
+    s = run(Resolved(scene_from_dict(d), BuiltinScene()), tmp_path / "o", progress=False)
+    assert s["status"] == "completed" and s["particles"]["water"] == 0
+    assert (tmp_path / "o" / "profile.png").exists()
+
+
+def test_a_kernel_dividing_by_zero_fails_the_run_with_its_summary(tmp_path):
+    """An open line's level of 1e10 m over a 0.3 m lake made the water's rates divide
+    by zero inside Numba: a traceback and no summary; now a failed run, named."""
+    from parsph.run import Resolved, run
+    from parsph.scenes import BuiltinScene
+
+    d = _lake(walls=[{"points": [[0.0]]}], open=[{"points": [[10.0]], "level": 1e10}])
+    d["water"]["spacing"] = 0.1
+    s = run(Resolved(scene_from_dict(d), BuiltinScene()), tmp_path / "o", progress=False)
+    assert s["status"] == "failed" and "divided by zero" in s["message"]
+    assert (tmp_path / "o" / "summary.json").exists()
+
+
+def test_a_dem_header_with_a_non_finite_origin_or_cell_size_is_named(tmp_path):
+    from parsph.terrain import TerrainError, read_esri_ascii
+
+    for key, value in (("xllcorner", "nan"), ("yllcorner", "inf"), ("cellsize", "inf")):
+        head = {"ncols": "2", "nrows": "2", "xllcorner": "0", "yllcorner": "0", "cellsize": "1"}
+        head[key] = value
+        path = tmp_path / f"{key}.asc"
+        path.write_text("".join(f"{k} {v}\n" for k, v in head.items()) + "1 2\n3 4\n")
+        with pytest.raises(TerrainError, match=f"{key} must be finite"):
+            read_esri_ascii(path)

@@ -556,13 +556,15 @@ def test_1d_wall_outside_the_extent():
 @pytest.mark.parametrize(
     "points",
     [
-        [[-1.0, 0.0], [11.0, 0.0]],  # along the extent's edge, beyond its corners
+        [[11.0, 4.0], [-1.0, 4.0]],  # along the extent's edge, beyond its corners
         [[-1.0, 2.0], [11.0, 2.0]],  # across the extent, no point inside
         [[10.0, 4.0], [12.0, 6.0]],  # touching a corner
         [[1.0, 1.0], [2.0, 1.0], [1.0, 1.0]],  # back to a point, not the previous one
     ],
 )
 def test_2d_walls_meeting_the_extent_are_kept(points):
+    # (along the bottom edge, the way walls[0] runs, it would be walls[0] twice: refused,
+    # tests/test_input_checks.py)
     d = copy.deepcopy(D2)
     d["walls"].append({"points": points})
     assert scene_from_dict(d).walls[1].points == tuple(tuple(p) for p in points)

@@ -81,7 +81,9 @@ def plot_profile_1d(
     xt = np.asarray(x_terrain, dtype=float)
     zt = np.asarray(z_terrain, dtype=float)
     tops = [np.asarray(top, dtype=float) for _, _, top in layers.values()]
-    zmin, zmax = float(np.min(zt)), float(np.max([zt.max(), *[np.nanmax(a) for a in tops]]))
+    # a layer that has left the scene (all its water through an open end) has no top
+    highest = [np.nanmax(a) for a in tops if a.size]
+    zmin, zmax = float(np.min(zt)), float(np.max([zt.max(), *highest]))
     base = zmin - 0.05 * max(zmax - zmin, 1e-12)
     ax.fill_between(xt, base, zt, color="0.7", label="terrain", zorder=1)
     ax.plot(xt, zt, color="0.3", lw=0.8, zorder=2)
