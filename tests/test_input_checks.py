@@ -504,6 +504,7 @@ def test_a_layer_that_leaves_entirely_through_an_open_end_plots_and_completes(tm
     assert (tmp_path / "o" / "profile.png").exists()
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in exp")  # the state it fails on
 def test_a_kernel_dividing_by_zero_fails_the_run_with_its_summary(tmp_path):
     """An open line's level of 1e10 m over a 0.3 m lake made the water's rates divide
     by zero inside Numba: a traceback and no summary; now a failed run, named."""
