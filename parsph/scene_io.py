@@ -23,7 +23,7 @@ File layout
     [water]                 # optional (no water layer when absent)
     spacing = 0.05          # required, > 0, at most the extent's shortest side, and
                             #   at most seeding.MAX_LATTICE_POINTS (1e8) lattice points
-    manning = 0.0           # optional, >= 0
+    manning = 0.0           # optional, 0 to 1 (s/m^(1/3))
     density = 1000.0        # optional, >= 100 (kg/m^3)
 
     [[water.regions]]       # at least one
@@ -386,7 +386,18 @@ def _scene_name(value: Any) -> str:
         raise SceneError(path, f"must not be '.' or '..', got {name!r}")
     if any(ord(c) < 32 or ord(c) == 127 for c in name):
         raise SceneError(path, f"must not contain control characters, got {name!r}")
+    if len(name.encode("utf-8")) > MAX_NAME_BYTES:
+        # a folder name longer than the file system takes was reported as '--out'
+        raise SceneError(
+            path,
+            f"is {len(name.encode('utf-8'))} bytes long; a folder name takes at most "
+            f"{MAX_NAME_BYTES} (UTF-8)",
+        )
     return name
+
+
+MAX_MANNING = 1.0  # s/m^(1/3): beyond any bed's roughness
+MAX_NAME_BYTES = 200  # below the 255 bytes of a file name on common file systems
 
 
 def _parse_extent(value: Any, dim: int) -> tuple[tuple[float, float], ...]:
@@ -562,6 +573,17 @@ def _parse_polygon(rt: Mapping, extent, path: str) -> tuple[tuple[float, float],
         raise SceneError(vpath, f"a polygon needs at least 3 vertices, got {len(items)}")
     verts = tuple(_vector(v, 2, f"{vpath}[{i}]") for i, v in enumerate(items))
     arr = np.array(verts)
+    # shoelace area: vertices on one line enclose nothing (one such seeded 2 particles,
+    # those exactly on its line)
+    x, y = arr[:, 0], arr[:, 1]
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    size = float(np.ptp(arr, axis=0).max())
+    if not area > 1e-12 * size * size:
+        raise SceneError(
+            vpath,
+            "the polygon encloses no area (its vertices on one line, or a figure eight "
+            "whose halves cancel)",
+        )
     _check_bbox(arr.min(axis=0), arr.max(axis=0), extent, path)
     return verts  # type: ignore[return-value]
 
@@ -601,6 +623,12 @@ def _parse_water(
     kw: dict[str, float] = {}
     if "manning" in wt:
         kw["manning"] = _nonneg(wt["manning"], "water.manning")
+        if kw["manning"] > MAX_MANNING:  # 1e308 failed at step 0, not naming the key
+            raise SceneError(
+                "water.manning",
+                f"must be at most {MAX_MANNING:g} s/m^(1/3) (rivers and floodplains take "
+                f"0.01-0.2), got {kw['manning']:g}",
+            )
     if "density" in wt:
         kw["density"] = _density(wt["density"], "water.density")
     parsed = _parse_regions(wt, "water", dim, extent, base_dir, check_files)

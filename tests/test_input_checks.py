@@ -528,3 +528,29 @@ def test_a_dem_header_with_a_non_finite_origin_or_cell_size_is_named(tmp_path):
         path.write_text("".join(f"{k} {v}\n" for k, v in head.items()) + "1 2\n3 4\n")
         with pytest.raises(TerrainError, match=f"{key} must be finite"):
             read_esri_ascii(path)
+
+
+@pytest.mark.parametrize(
+    "table, key, value, match",
+    [
+        ("scene", "name", "x" * 300, "300 bytes long"),
+        ("water", "manning", 1e308, "at most 1"),
+    ],
+)
+def test_a_name_no_folder_takes_and_an_absurd_manning_are_named(table, key, value, match):
+    """A 300-character name was reported as the '--out' folder; a Manning n of 1e308
+    failed at step 0 as a non-finite velocity update."""
+    d = _lake()
+    d[table][key] = value
+    err = _field(scene_from_dict, d)
+    assert err.field == f"{table}.{key}" and match in str(err)
+
+
+@pytest.mark.parametrize("vertices", [[[1, 1], [2, 2], [3, 3]], [[0, 0], [2, 2], [2, 0], [0, 2]]])
+def test_a_polygon_region_without_area_is_refused(vertices):
+    """Vertices on one line (or a figure eight whose halves cancel) enclose nothing: one
+    such region seeded the two lattice points on its line."""
+    region = {"kind": "polygon", "vertices": vertices, "depth": 0.1}
+    d = dict(BASIN_2D, water={"spacing": 0.5, "regions": [region]})
+    err = _field(scene_from_dict, d)
+    assert err.field == "water.regions[0].vertices" and "no area" in str(err)
