@@ -433,6 +433,21 @@ def _next_multiple(t: float, every: float) -> float:
     return max(k * every, math.nextafter(t, math.inf))
 
 
+def _restart_checkpoint_time(t: float, stored: float, every: float) -> float:
+    """The next checkpoint time of a run restarted at ``t`` with the interval ``every``.
+
+    The run's own stored next time when it is the next multiple of ``every`` (the same
+    interval: the same checkpoints as the run without the restart, to the bit, where
+    recomputing it may round to the multiple after); else the interval given now, from
+    ``t`` (a new one waited for the old interval's next time: 0.5 s, then 0.1 s gave
+    checkpoints at 1.0, 1.1, ... and none at 0.6-0.9)."""
+    if t < stored < math.inf:
+        k = round(stored / every)
+        if abs(k * every - stored) <= 1e-9 * every and stored - t <= every * (1 + 1e-9):
+            return stored
+    return _next_multiple(t, every)
+
+
 def _copy_snapshots(source: Path, out_dir: Path, count: int) -> None:
     """Into a restart's own ``out_dir``, the snapshots ``0 .. count-1`` written before
     the checkpoint, from the folder of the run that wrote them, so that the folder
@@ -635,9 +650,9 @@ def run(
         next_out, snap_index = rr["next_out"], rr["snap_index"]
         next_out = next_out if writes else np.inf
         if policy.every_time > 0:
-            # the interval given now, from now (the run's own stored next time is the
-            # same for the same interval; a new one applied only after it, before)
-            next_ck_time = _next_multiple(sim.t, policy.every_time)
+            next_ck_time = _restart_checkpoint_time(
+                sim.t, rr["next_checkpoint_time"], policy.every_time
+            )
         wall_before, segments = rr["wall_s"], rr["segments"] + 1
         if rec is not None and rr["gauges"] is not None:
             rec = GaugeRecorder.from_state(rr["gauges"])
@@ -841,5 +856,7 @@ def _write_final(out_dir: Path, summary: dict, message: str | None, jobs: list) 
         summary["status"] = "failed"
         summary["summary_lost"] = str(err)
         there = f" (the one there says: {first})" if first else ""
+        if not first and (out_dir / "summary.json").exists():
+            there = " (the one there is from before this run)"
         where = out_dir / "summary.json"
         print(f"parsph: error: {where} not written{there}: {err}", file=sys.stderr)

@@ -1069,6 +1069,32 @@ def _near_pairs(a: list, b: list, pad: float):
     return list(zip(*(ix.tolist() for ix in np.nonzero(ok)), strict=True))
 
 
+def _swept_pairs(a: list, b: list, pad: float) -> list[tuple[int, int]]:
+    """:func:`_near_pairs`, the same pairs in the same order, by a sweep along the axis
+    the boxes spread over most: each box of ``a`` against the boxes of ``b`` whose low
+    end lies within its reach there (boxes far longer than most, checked against all).
+    Linear in the segments of a long wall where the n x m boxes were quadratic (a
+    5000-point wall: 6 s and 200 MB)."""
+    if len(a) * len(b) <= 4096:
+        return _near_pairs(a, b, pad)
+    pa = np.array([[np.minimum(p, q), np.maximum(p, q)] for p, q in a])  # (n, 2, 2)
+    pb = np.array([[np.minimum(p, q), np.maximum(p, q)] for p, q in b])
+    axis = int(np.argmax(np.ptp(np.concatenate([pa[:, 0], pb[:, 0]]), axis=0)))
+    length = pb[:, 1, axis] - pb[:, 0, axis]
+    long_ = length > 8.0 * float(np.median(length)) + pad
+    reach = float(length[~long_].max(initial=0.0))
+    order = np.flatnonzero(~long_)[np.argsort(pb[~long_, 0, axis], kind="stable")]
+    lows = pb[order, 0, axis]
+    pairs = []
+    for i in range(len(pa)):
+        lo, hi = pa[i, 0, axis] - pad, pa[i, 1, axis] + pad
+        cand = order[np.searchsorted(lows, lo - reach) : np.searchsorted(lows, hi, "right")]
+        cand = np.concatenate([cand, np.flatnonzero(long_)])
+        ok = np.all((pa[i, 0] <= pb[cand, 1] + pad) & (pb[cand, 0] <= pa[i, 1] + pad), axis=1)
+        pairs += [(i, int(j)) for j in np.sort(cand[ok])]
+    return pairs
+
+
 def _fmt_pt(p) -> str:
     return "(" + ", ".join(f"{c:.10g}" for c in p) + ")"
 
@@ -1124,7 +1150,7 @@ def _check_walls_coincident(walls, dim: int, tol: float) -> None:
                     )
                 continue
             sj, si = _segments(pts[j]), _segments(pts[i])
-            for k, m in _near_pairs(sj, si, tol):
+            for k, m in _swept_pairs(sj, si, tol):
                 if i == j and m >= k:  # each pair of a wall's own segments once
                     continue
                 (b0, b1), (a0, a1) = sj[k], si[m]

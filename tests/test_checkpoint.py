@@ -1378,3 +1378,16 @@ def test_a_restart_takes_the_checkpoint_interval_it_is_given_at_once(tmp_path):
     _restart(ck, tmp_path / "b", checkpoints=CheckpointPolicy(every_time=0.05, keep=0))
     times = sorted(read_checkpoint(p).t for p in list_checkpoints(tmp_path / "b"))
     assert times[:3] == pytest.approx([0.25, 0.3, 0.35], abs=0.01)
+
+
+def test_a_restart_keeps_its_own_next_checkpoint_time_for_the_same_interval():
+    """With the interval unchanged the stored next time is kept, to the bit: recomputed
+    from t = 1.7 it rounded to 1.8 where the run without the restart checkpointed at
+    fl(17 x 0.1) = 1.7000000000000002.  A new interval applies from the restart's time."""
+    from parsph.run import _next_multiple, _restart_checkpoint_time
+
+    assert _next_multiple(1.7, 0.1) == pytest.approx(1.8)
+    assert _restart_checkpoint_time(1.7, 17 * 0.1, 0.1) == 17 * 0.1
+    assert _restart_checkpoint_time(0.5, 1.0, 0.1) == pytest.approx(0.6)
+    assert _restart_checkpoint_time(0.3, 0.4, 0.5) == 0.5
+    assert _restart_checkpoint_time(0.3, math.inf, 0.5) == 0.5
