@@ -556,20 +556,13 @@ def _outputs_after(out: Path, first: int, t0: float) -> list[tuple[Path, float]]
 def _prepare_folder(seam, out: Path, remove: list[Path]) -> None:
     """Rank 0 removes ``remove`` (what ``--overwrite`` replaces) and creates ``out``;
     an error is every rank's."""
-    from parsph.run import clear_run
-    from parsph.scene import SceneError
+    from parsph.run import clear_run, on_root
 
-    problem = None
-    if seam.is_root:
-        try:
-            clear_run(remove)
-            Path(out).mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            problem = f"cannot prepare {out}: {err.strerror or err}"
-    if seam.size > 1:
-        problem = seam.bcast(problem)
-    if problem is not None:
-        raise SceneError("--out", problem)
+    def prepare() -> None:
+        clear_run(remove)
+        Path(out).mkdir(parents=True, exist_ok=True)
+
+    on_root(seam, prepare, f"cannot prepare {out}")
 
 
 if __name__ == "__main__":

@@ -433,6 +433,22 @@ def _next_multiple(t: float, every: float) -> float:
     return max(k * every, math.nextafter(t, math.inf))
 
 
+def on_root(seam: Seam, action: Callable[[], None], doing: str) -> None:
+    """Run ``action`` (file work) on rank 0; an OSError there is every rank's
+    :class:`~parsph.scene.SceneError` on ``--out``, "``doing``: the reason"
+    (collective: one broadcast)."""
+    problem = None
+    if seam.is_root:
+        try:
+            action()
+        except OSError as err:
+            problem = f"{doing}: {err.strerror or err}"
+    if seam.size > 1:
+        problem = seam.bcast(problem)
+    if problem is not None:
+        raise SceneError("--out", problem)
+
+
 def _restart_checkpoint_time(t: float, stored: float, every: float) -> float:
     """The next checkpoint time of a run restarted at ``t`` with the interval ``every``.
 
@@ -542,19 +558,15 @@ def run(
         before_writing()
     ck_record = scene_record(resolved)
     root = seam.is_root
-    problem = None
-    if root:
-        try:  # a folder that cannot be written, a full disk: the run's error, not a trace
-            out_dir.mkdir(parents=True, exist_ok=True)
-            if scene.output.hdf5:
-                (out_dir / "snapshots").mkdir(exist_ok=True)
-            _atomic_write_text(out_dir / "scene.toml", ck_record["text"])
-        except OSError as err:
-            problem = f"cannot write into {out_dir}: {err.strerror or err}"
-    if seam.size > 1:
-        problem = seam.bcast(problem)
-    if problem is not None:
-        raise SceneError("--out", problem)
+
+    def first_writes() -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if scene.output.hdf5:
+            (out_dir / "snapshots").mkdir(exist_ok=True)
+        _atomic_write_text(out_dir / "scene.toml", ck_record["text"])
+
+    # a folder that cannot be written, a full disk: the run's error, not a traceback
+    on_root(seam, first_writes, f"cannot write into {out_dir}")
     out = scene.output
     gauges = [g.position for g in scene.gauges]
     rec = (
