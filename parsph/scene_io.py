@@ -719,6 +719,19 @@ MAX_STEPS = 1e12  # an initial state needing more CFL steps than this to reach t
 _G = 9.81  # as parsph.physics.water.G, for the wave speed of an initial depth
 
 
+def _step_limits(num: Numerics, spacing: float, t_end: float) -> tuple[float, float, str]:
+    """The largest speed and depth (wave speed sqrt(g h)) whose CFL step alone,
+    cfl l_factor spacing / speed, still reaches ``t_end`` within ``MAX_STEPS``, and
+    those words for a message."""
+    v_max = MAX_STEPS * num.cfl * num.l_factor * spacing / t_end
+    words = (
+        f"the CFL step alone, numerics.cfl ({num.cfl:g}) x l_factor ({num.l_factor:g}) x "
+        f"spacing ({spacing:g} m) / speed, would need more than {MAX_STEPS:.0e} steps to "
+        "reach t_end"
+    )
+    return v_max, v_max * v_max / _G, words
+
+
 def _check_layer_values(
     layer, name: str, bed, extent, check_files: bool, t_end: float, num: Numerics
 ) -> None:
@@ -737,8 +750,7 @@ def _check_layer_values(
     """
     if layer is None:
         return
-    v_max = MAX_STEPS * num.cfl * num.l_factor * layer.spacing / t_end
-    h_max = v_max * v_max / _G
+    v_max, h_max, cfl_step = _step_limits(num, layer.spacing, t_end)
     for k, region in enumerate(layer.regions):
         if region.raster is not None and not check_files:
             continue
@@ -763,11 +775,7 @@ def _check_layer_values(
             field = f"{name}.regions[{k}].velocity[{bad.component}]"
             what, limit = "initial velocity", f"{v_max:.3g} m/s"
         why = (
-            "not finite"
-            if not math.isfinite(bad.value)
-            else f"above {limit}, at which the CFL step alone, numerics.cfl "
-            f"({num.cfl:g}) x l_factor ({num.l_factor:g}) x spacing ({layer.spacing:g} m) "
-            f"/ speed, would need more than {MAX_STEPS:.0e} steps to reach t_end"
+            "not finite" if not math.isfinite(bad.value) else f"above {limit}, at which {cfl_step}"
         )
         raise SceneError(
             field,
@@ -782,8 +790,7 @@ def _check_open_levels(lines, layer, bed, t_end: float, num: Numerics) -> None:
     the depth it imposes makes the CFL step too short for the run, as for an initial
     depth (:func:`_check_layer_values`): a level of 1e10 m over a flat bed crashed in
     the rates (a division by zero inside Numba), no summary written."""
-    v_max = MAX_STEPS * num.cfl * num.l_factor * layer.spacing / t_end
-    h_max = v_max * v_max / _G
+    v_max, h_max, cfl_step = _step_limits(num, layer.spacing, t_end)
     for k, line in enumerate(lines):
         pts = np.asarray(line.points, float)
         if len(pts) > 1:  # the line's points and 16 more along each segment
@@ -795,10 +802,7 @@ def _check_open_levels(lines, layer, bed, t_end: float, num: Numerics) -> None:
             raise SceneError(
                 f"open[{k}].level",
                 f"{max(levels):.6g} stands {depth:.3g} m above the terrain's lowest point "
-                f"on the line, above {h_max:.3g} m, at which the CFL step alone, "
-                f"numerics.cfl ({num.cfl:g}) x l_factor ({num.l_factor:g}) x spacing "
-                f"({layer.spacing:g} m) / speed, would need more than {MAX_STEPS:.0e} steps "
-                "to reach t_end",
+                f"on the line, above {h_max:.3g} m, at which {cfl_step}",
             )
 
 
