@@ -103,8 +103,11 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
         rest = {k: v for k, v in overrides.items() if not k.startswith("params.")}
         p = b.params(parse_overrides(pset))
         _check_companion_overrides(ref, b, p, rest)
-        d = b.scene_dict(p)
-        scene = scene_from_dict(d, overrides=rest)
+        try:
+            d = b.scene_dict(p)
+            scene = scene_from_dict(d, overrides=rest)
+        except SceneError as err:
+            raise _from_params(ref, err, pset, rest) from err
         _check_companion_end(ref, b, p, scene.t_end, d["scene"]["t_end"])
         import dataclasses
 
@@ -126,6 +129,19 @@ def resolve(ref: str, overrides: dict[str, str] | None = None) -> Resolved:
     scene = load_scene(path, overrides=overrides, base_dir=path.parent)
     check_runtime(scene)
     return Resolved(scene, BuiltinScene(), path.parent, overrides)
+
+
+def _from_params(ref: str, err: SceneError, pset: dict, rest: dict) -> SceneError:
+    """``err`` raised on a field that built-in ``ref`` fills in from its params: the
+    user set params, not that field, so the message says which params they set."""
+    field = err.field
+    mine = any(field == k or field.startswith(k + ".") or field.startswith(k + "[") for k in rest)
+    if not pset or mine or field.startswith(("params.", "--")) or "." not in field:
+        return err
+    given = ", ".join(f"params.{k}={v}" for k, v in pset.items())
+    return SceneError(
+        field, f"{err.problem} ('{ref}' builds this field from its params; you set {given})"
+    )
 
 
 _COMPANIONS = ("companion", "second_companion")  # a built-in's comparison runs

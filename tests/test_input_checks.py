@@ -608,3 +608,24 @@ def test_an_inflow_line_that_crosses_itself_is_refused(points, match):
     assert err.value.field == "inflow[0].points"
     for fine in ([[1.0, 1.0], [1.0, 3.0]], [[1.0, 1.0], [1.0, 3.0], [2.0, 3.5]]):  # a bend
         scene_from_dict(d | {"inflow": [{"points": fine, "discharge": 0.1}]})
+
+
+@pytest.mark.parametrize(
+    "ref, sets, field",
+    [
+        ("lituya", {"params.soil_spacing": "0"}, "soil.spacing"),
+        ("inflow-channel", {"params.discharge": "1e308"}, "inflow[0].discharge"),
+    ],
+)
+def test_a_field_a_builtin_builds_from_params_names_the_params_set(ref, sets, field):
+    """A built-in scene fills its fields in from its params: a bad ``params.soil_spacing``
+    was reported as ``soil.spacing``, a field the user never wrote.  The message now
+    names the params they set; an error on a field they set themselves does not."""
+    with pytest.raises(SceneError) as err:
+        resolve(ref, sets)
+    assert err.value.field == field
+    given = ", ".join(f"{k}={v}" for k, v in sets.items())
+    assert str(err.value).endswith(f"('{ref}' builds this field from its params; you set {given})")
+    with pytest.raises(SceneError) as own:
+        resolve("lituya", {"soil.spacing": "0", "params.depth": "100"})
+    assert own.value.field == "soil.spacing" and "builds this field" not in str(own.value)
