@@ -173,7 +173,12 @@ def test_whole_run_at_half_resolution_is_stable_and_comes_to_rest():
 
 
 @pytest.mark.slow
-def test_impact_velocity_within_15_percent_of_the_experiment(default_run):
+def test_impact_velocity_is_the_launch_within_15_percent_of_the_experiment(default_run):
+    """The issue's impact speed, 110 m/s within 15 %.  The experiment's pneumatic
+    generator set it, and the scene launches the slide at it from the shoreline, so this
+    checks the launch and the front's measurement, not a prediction of the model
+    (released from rest, ``params.release=rest``, the front arrives at 80.3 m/s, -27 %;
+    the sensitivity table).  The wave above 200 m and exact volumes are the model's."""
     m = default_run
     assert abs(m["impact_velocity_mps"] - 110.0) <= 0.15 * 110.0
     assert m["max_wave_height_m"] > 200.0

@@ -92,7 +92,8 @@ def test_ritter_maximum_depth_is_the_exact_one(tmp_path):
     (x < 0) it is the initial 1 m.  Relative L1 error over the cells where the exact
     depth is >= 5 % of h0 (the thin tongue beyond, where the particles' front lags the
     exact one, is the model's dry front, `dam-break-dry`'s own metric): <= 0.03, the
-    scene's own tolerance (measured 0.014 at the default spacing 0.02 m)."""
+    scene's own tolerance, and <= 0.02, near what it reaches (measured 0.014 at the
+    default spacing 0.02 m)."""
     s = run(resolve("dam-break-dry", {"output.maxima": "true"}), tmp_path, progress=False)
     assert s["status"] == "completed"
     rows = list(csv.DictReader(open(tmp_path / "maxima" / "maxima.csv")))
@@ -105,14 +106,18 @@ def test_ritter_maximum_depth_is_the_exact_one(tmp_path):
     fan = (x > 0) & (exact >= 0.05)
     err = np.abs(np.nan_to_num(h[fan]) - exact[fan]).sum() / exact[fan].sum()
     assert err <= 0.03, err
+    assert err <= 0.02, err  # what it reaches (0.014); with g 15 % off it was 0.028
     assert np.isnan(h[x > 2 * np.sqrt(9.81) * 2.0]).all()  # beyond the exact front: dry
 
 
 def test_a_2d_two_layer_run_writes_a_grid_per_field(tmp_path):
     """The small reservoir of tests/test_cli.py (water level 340 m, banks rising beyond
     |y| = 50 m, no walls: its ends are free edges that spread): five grids; the water's
-    never reach the dry upper banks, and away from the ends every cell under water at
-    the start keeps the still level (the first sample is t = 0) to within 1 mm."""
+    never reach the dry upper banks; away from the ends, every cell under water at the
+    start holds at least the still level (the first sample is t = 0), the cells on the
+    far side of the channel from the soil (y < 0, 80 m and more from it) keep it to
+    within 1 mm (measured 2e-5 m), and beside the soil, which slides into the water on
+    its bank, the water rose (measured 0.50 m): the grid keeps the maximum over time."""
     from test_cli import TWO_LAYER_2D
 
     from parsph.cli import main
@@ -132,4 +137,6 @@ def test_a_2d_two_layer_run_writes_a_grid_per_field(tmp_path):
     x = eta.x0 + eta.cellsize * np.arange(30)
     inner = eta.values[:, (x > 100) & (x < 500)]
     assert np.isfinite(inner).sum() > 80 and np.nanmin(inner) >= 340.0 - 1e-3
+    assert np.nanmax(inner[y < 0]) <= 340.0 + 1e-3
+    assert np.nanmax(inner[y > 60]) >= 340.1
     assert np.nanmax(soil.values) == pytest.approx(20.0, rel=0.05)

@@ -67,6 +67,43 @@ def test_friction_never_reverses_and_stiff_laws_stop_cleanly(rh):
     assert _update(rh, 0.0) == 0.0
 
 
+def _implicit(t0: float, t2: float, w0: float = 3.0, m: float = 100.0, dt: float = 1e-3):
+    """The positive root of w + (dt/m)(t0 + t2 w^2) = w0: one implicit step of a basal
+    stress t0 + t2 w^2 on a column of mass m = rho h per unit area."""
+    a, c = dt / m * t2, dt / m * t0 - w0
+    return (-1.0 + math.sqrt(1.0 - 4.0 * a * c)) / (2.0 * a) if a else -c
+
+
+@pytest.mark.parametrize(
+    "rh, exact",
+    [
+        # sigma' = rho g h = 2000 x 9.81 x 0.05 = 981 Pa on the flat, dry; m = rho h = 100
+        (Rheology("coulomb", delta=30.0), _implicit(981.0 * math.tan(math.radians(30.0)), 0.0)),
+        (
+            Rheology("quadratic", delta=20.0, mu_cf=0.5),  # + (25/4) mu_cf w^2 / h^2
+            _implicit(981.0 * math.tan(math.radians(20.0)), 6.25 * 0.5 / 0.05**2),
+        ),
+        (Rheology("voellmy", mu=0.2, xi=500.0), _implicit(981.0 * 0.2, 2000.0 * 9.81 / 500.0)),
+        (Rheology("newtonian", mu=50.0), 3.0 / (1.0 + 1e-3 * 3.0 * 50.0 / 0.05 / 100.0)),
+    ],
+)
+def test_each_law_takes_its_exact_implicit_step(rh, exact):
+    """One semi-implicit step (h = 0.05 m, dt = 1 ms, 3 m/s, flat and dry, 2000 kg/m^3)
+    lands on the closed-form root of w + dt tau_b(w) / (rho h) = w*, for each law's
+    tau_b (DESIGN.md section 2): the sign checks above would pass an update that did
+    nothing.  Where friction or the yield takes more than the speed in a step, the
+    column stops exactly."""
+    assert _update(rh, 3.0) == pytest.approx(exact, rel=1e-12)
+    assert _update(rh, -3.0) == pytest.approx(-exact, rel=1e-12)
+    for stops in (
+        Rheology("coulomb", delta=30.0),  # g tan(30 deg) = 5.7 m/s^2 against 3 m/s in 1 s
+        Rheology("quadratic", delta=20.0, mu_cf=0.5),
+        Rheology("bingham", tau_y=1000.0, mu=50.0),  # tau_y / (rho h) = 10 m/s^2
+        Rheology("bingham", tau_y=1000.0, mu=50.0, bingham="chebyshev"),
+    ):
+        assert _update(stops, 3.0, dt=1.0) == 0.0
+
+
 def test_yield_holds_a_mass_exactly_at_rest():
     # Bingham 50 Pa s, 1 kPa, 3 cm thick (issue 3's stiff case): a small push is stopped exactly
     rh = Rheology("bingham", tau_y=1000.0, mu=50.0)
@@ -87,7 +124,9 @@ def test_submerged_coulomb_friction_is_buoyancy_reduced():
 # ---------------------------------------------------------------- exact solutions
 def test_sliding_layer_accelerates_exactly():
     _, m, _ = simulate("sliding-layer")
-    assert m["acceleration_rel_error"] <= 0.01  # measured 1.2e-15
+    # the issue asks 0.01; a uniform layer on a uniform slope is exact to round-off
+    # (measured 1.2e-15): a gravity term 0.3 % off passed the 0.01
+    assert m["acceleration_rel_error"] <= 1e-10
     assert m["mass_rel_change"]["soil"] <= 1e-12
 
 
@@ -99,7 +138,9 @@ def test_sliding_layer_above_its_friction_stays_at_rest():
 
 def test_granular_dam_break_mangeney():
     _, m, _ = simulate("granular-dam-break")
-    assert m["l1_depth_error_rel"] <= 0.05  # measured 0.0053 at 0.02 m
+    assert m["l1_depth_error_rel"] <= 0.05  # the issue's bound; measured 0.0050 at 0.02 m
+    # and what the scheme reaches: with g 15 % off the error was 0.025, within the 0.05
+    assert m["l1_depth_error_rel"] <= 0.007
     assert m["mass_rel_change"]["soil"] <= 1e-12
 
 

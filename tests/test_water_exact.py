@@ -15,6 +15,9 @@ def test_lake_at_rest(dim, emerged):
     assert sim.t == pytest.approx(20.0)
     assert m["max_speed"] <= 1e-3
     assert m["max_surface_deviation"] <= 1e-3
+    # the exact solution is still water: well balanced to round-off (measured <= 6.8e-12
+    # m/s and 6.6e-13 m); a surface built from 1.0005 x the bed passed the 1e-3 above
+    assert m["max_speed"] <= 1e-9 and m["max_surface_deviation"] <= 1e-9
     assert m["mass_rel_change"]["water"] <= 1e-12
     if emerged:  # the bump top is dry: a real wet/dry line at rest
         top = np.abs(sim.water.x[:, 0] - 10.0) < 1.0
@@ -26,12 +29,16 @@ def test_lake_at_rest(dim, emerged):
 def test_dam_break_dry_ritter():
     _, m, refs = simulate("dam-break-dry")
     assert m["l1_depth_error_rel"] <= refs["l1_depth_error_rel"]["max"] == 0.03
+    # and what the scheme reaches (measured 0.00296): with g 15 % off it gave 0.028
+    assert m["l1_depth_error_rel"] <= 0.005
     assert m["mass_rel_change"]["water"] <= 1e-12
 
 
 def test_dam_break_wet_stoker():
     _, m, _ = simulate("dam-break-wet")
     assert m["l1_depth_error_rel"] <= 0.03
+    # and what the scheme reaches (measured 0.00105): with g 15 % off it gave 0.023
+    assert m["l1_depth_error_rel"] <= 0.002
     assert m["mass_rel_change"]["water"] <= 1e-12
 
 
@@ -92,8 +99,10 @@ points = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0]]
     assert not np.any(np.hypot(sim.water.x[:, 0] - 5, sim.water.x[:, 1] - 5) < 0.5)  # dry top
     while sim.t < 3.0:
         sim.step(3.0)
-    assert np.abs(sim.water.v).max() <= 1e-3
-    assert np.abs(sim.water.h + sim.elevation(sim.water.x) - 0.2).max() <= 1e-3
+    # exact: still water at the level; well balanced over the bilinear DEM to round-off
+    # (measured 4.9e-14 m/s), where a 1e-3 bound passed a surface built from 1.0005 x Z
+    assert np.abs(sim.water.v).max() <= 1e-9
+    assert np.abs(sim.water.h + sim.elevation(sim.water.x) - 0.2).max() <= 1e-9
 
 
 @pytest.mark.parametrize("dim", [1, 2])
