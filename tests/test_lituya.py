@@ -181,6 +181,8 @@ def test_impact_velocity_is_the_launch_within_15_percent_of_the_experiment(defau
     the sensitivity table).  The wave above 200 m and exact volumes are the model's."""
     m = default_run
     assert abs(m["impact_velocity_mps"] - 110.0) <= 0.15 * 110.0
+    # the front measured 0.01 s after its launch at 110 m/s (111.06 m/s)
+    assert abs(m["impact_velocity_mps"] - 110.0) <= 0.02 * 110.0
     assert m["max_wave_height_m"] > 200.0
     assert m["mass_rel_change"]["water"] <= 1e-12 and m["mass_rel_change"]["soil"] <= 1e-12
 

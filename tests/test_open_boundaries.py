@@ -535,6 +535,7 @@ def test_an_inflow_hydrograph_from_zero_discharge():
 def test_reflection_1d_pulse():
     _, m, _ = simulate("reflection-1d")
     assert m["reflection_coefficient"] <= 0.03
+    assert m["reflection_coefficient"] <= 0.01  # what it reaches: measured 0.0038
     assert m["wall_reflection_coefficient"] >= 0.9
     assert m["volume_budget_error_rel"] <= 1e-12
 
@@ -623,6 +624,7 @@ def test_supercritical_bore_leaves():
     """Measured: 0.0031 (2026-12-24; 0.024 when this test was written)."""
     _, m, _ = simulate("reflection-1d", **{"params.case": "bore"})
     assert m["reflection_coefficient"] <= 0.03
+    assert m["reflection_coefficient"] <= 0.01  # what it reaches: measured 0.0031
     assert m["volume_budget_error_rel"] <= 1e-12
 
 
@@ -665,6 +667,9 @@ def test_still_water_1d_open_ends():
     _, m, _ = simulate("reflection-1d", **{"params.case": "still"})
     assert m["level_change_max"] <= 1e-3
     assert m["volume_change_rel"] <= 1e-4
+    # the exact solution is rest: still to round-off (measured 3.5e-11 m in 1D, 2.2e-16 m
+    # in 2D, no volume change), where every open level raised 3e-5 m passed the bounds above
+    assert m["level_change_max"] <= 1e-9 and m["volume_change_rel"] <= 1e-12
     assert m["volume_budget_error_rel"] <= 1e-12
 
 
@@ -820,6 +825,9 @@ def test_still_basin_two_open_lines():
     _, m, _ = simulate("reflection-2d", **{"params.case": "still"})
     assert m["level_change_max"] <= 1e-3
     assert m["volume_change_rel"] <= 1e-4
+    # the exact solution is rest: still to round-off (measured 3.5e-11 m in 1D, 2.2e-16 m
+    # in 2D, no volume change), where every open level raised 3e-5 m passed the bounds above
+    assert m["level_change_max"] <= 1e-9 and m["volume_change_rel"] <= 1e-12
     assert m["volume_budget_error_rel"] <= 1e-12
 
 

@@ -257,11 +257,14 @@ def test_river_bend_bitwise_with_the_soil_following_the_bed():
         assert "soil.v" in differences(off, got)
 
 
-@pytest.mark.parametrize("name", ["thacker", "river-bend"])
+@pytest.mark.parametrize("name", ["thacker", "river-bend", "bouchut-lake"])
 @pytest.mark.mpi(min_size=2)
 def test_halo_holds_every_particle_within_the_width_in_the_plane(name):
     """Against brute force over all pairs: a particle closer than the halo width (true
-    distance) to any particle of another rank is sent to that rank (straight and curved)."""
+    distance) to any particle of another rank is sent to that rank (straight and curved
+    in 2D, and 1D with two layers).  The bitwise comparisons with the serial run do not
+    see a halo too narrow by 4 times in 1D: the width a step asks for is the largest
+    reach of any particle, wider than most pairs need."""
     from mpi4py import MPI
 
     from parsph.run import resolve

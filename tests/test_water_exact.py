@@ -67,6 +67,9 @@ def test_dam_break_convergence(scene):
 def test_thacker_one_period():
     _, m, _ = simulate("thacker")
     assert m["l1_surface_error_rel"] <= 0.05
+    # and what the scheme reaches (measured 2.6e-5): gravity 1 % off, a period 0.5 %
+    # long, gave 0.027 after one period, within the 0.05
+    assert m["l1_surface_error_rel"] <= 1e-4
     assert m["mass_rel_change"]["water"] <= 1e-12
 
 
