@@ -162,3 +162,35 @@ def test_energy_budget_names_a_scene_file_run_and_keeps_rows_done(tmp_path):
     )
     rows = _read(table)
     assert [r["run"] for r in rows] == ["pond"]
+
+
+def test_pore_uptake_moves_volume_and_momentum_between_the_layers_exactly():
+    """``benchmarks/lituya_pore_uptake.py`` (an experiment outside the model): the water
+    a filling slide takes leaves the water layer and its momentum goes to the soil, to
+    round-off, each step; the pores fill only under water, and never beyond full."""
+    from lituya_pore_uptake import POROSITY, RHO_W, PoreUptake
+
+    from parsph.run import resolve
+    from parsph.simulation import Simulation
+
+    sets = {"params.t_end": "3", "params.soil_spacing": "8", "params.water_spacing": "16",
+            "params.density": "2000"}  # fmt: skip
+    sim = Simulation(resolve("lituya", sets).scene)
+    hook = PoreUptake(sim, 0.5, True, True)
+    soil, water = sim.soil, sim.water
+    v0 = float(water.V.sum())
+    while sim.t < 1.5:
+        sim.step(3.0)
+        k = hook._mine(soil)
+        before = np.sum(RHO_W * water.V * water.v[:, 0]) + np.sum(hook.mass[k] * soil.v[:, 0])
+        scale = np.sum(RHO_W * water.V * np.abs(water.v[:, 0]))
+        hook()
+        after = np.sum(RHO_W * water.V * water.v[:, 0]) + np.sum(hook.mass[k] * soil.v[:, 0])
+        assert abs(after - before) <= 1e-12 * scale
+        assert (hook.empty >= -1e-9 * POROSITY * soil.V.max()).all()
+        assert float(water.V.sum()) + hook.taken == pytest.approx(v0, rel=1e-13)
+    assert hook.taken > 0.0  # the slide entered and filled
+    dry = sim.sample(soil.x, "water")[:, 1]
+    untouched = np.isnan(dry) & (soil.x[:, 0] < -50.0)  # still in the air, up the slope
+    k = hook._mine(soil)
+    assert untouched.any() and (hook.empty[k][untouched] == POROSITY * soil.V[untouched]).all()
