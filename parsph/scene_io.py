@@ -1176,7 +1176,7 @@ def _check_coincident(items: list[tuple[str, str, tuple]], dim: int, tol: float)
                     )
                 continue
             sj, si = _segments(pts_j), _segments(pts_i)
-            for k, i in _near_pairs(sj, si, tol):
+            for k, i in _swept_pairs(sj, si, tol):
                 (b0, b1), (a0, a1) = sj[k], si[i]
                 if _lies_along(a0, a1, b0, b1, tol) or _lies_along(b0, b1, a0, a1, tol):
                     raise SceneError(
@@ -1262,7 +1262,7 @@ def _check_open_shapes(lines: tuple[OpenLine, ...], tol: float) -> None:
         return f"open[{sg[0]}] segment {sg[1]} ({_fmt_pt(sg[2])} to {_fmt_pt(sg[3])})"
 
     boxes = [(sg[2], sg[3]) for sg in segs]
-    pairs = [(i, j) for j, i in _near_pairs(boxes, boxes, max(tol, scale)) if i < j]
+    pairs = [(i, j) for j, i in _swept_pairs(boxes, boxes, max(tol, scale)) if i < j]
     # 1. running along each other
     for i, j in pairs:
         a, b = segs[i], segs[j]
